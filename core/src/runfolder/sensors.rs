@@ -1,0 +1,361 @@
+//! Streaming readers and writers of the two sensor files, `imu.csv` and `odometer.csv`.
+//! Both check that `t` strictly increases; the IMU reader also detects gaps in the
+//! sample stream and reports each with its size.
+
+use super::csvio::{push_f64s, CsvRowReader, CsvWriter};
+use crate::InputError;
+use std::path::Path;
+
+/// The most odometer wheels a run may have (fixed so messages have a fixed size).
+pub const MAX_WHEELS: usize = 8;
+
+/// The two forms of `imu.csv` (FORMATS.md).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ImuForm {
+    /// `t,gx,gy,gz,ax,ay,az`: rates (rad/s) and specific force (m/s²) sampled at `t`.
+    Rates,
+    /// `t,dthx,dthy,dthz,dvx,dvy,dvz`: angle (rad) and velocity (m/s) increments over the
+    /// interval that ends at `t`.
+    Increments,
+}
+
+impl ImuForm {
+    pub const RATES_HEADER: [&'static str; 7] = ["t", "gx", "gy", "gz", "ax", "ay", "az"];
+    pub const INCREMENTS_HEADER: [&'static str; 7] = ["t", "dthx", "dthy", "dthz", "dvx", "dvy", "dvz"];
+
+    pub fn header(self) -> &'static [&'static str] {
+        match self {
+            ImuForm::Rates => &Self::RATES_HEADER,
+            ImuForm::Increments => &Self::INCREMENTS_HEADER,
+        }
+    }
+}
+
+/// One IMU row: `gyro`/`accel` are rates and specific force, or increments, by the form.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct ImuRecord {
+    pub t: f64,
+    pub gyro: [f64; 3],
+    pub accel: [f64; 3],
+}
+
+/// A gap in the IMU stream: the interval ending on `line` is longer than 1.5 nominal
+/// sample periods.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ImuGap {
+    pub line: u64,
+    pub t_before: f64,
+    pub t_after: f64,
+    /// Whole sample periods missing.
+    pub missing_samples: u64,
+}
+
+impl ImuGap {
+    pub fn duration_s(&self) -> f64 {
+        self.t_after - self.t_before
+    }
+}
+
+/// How many intervals establish the nominal sample period.
+const NOMINAL_PERIOD_WINDOW: usize = 16;
+/// An interval this many nominal periods long or more is a gap.
+const GAP_FACTOR: f64 = 1.5;
+/// Gaps kept for the report; more are counted only.
+const MAX_GAPS_KEPT: usize = 1000;
+
+/// Strict monotonic-time check shared by both sensor readers.
+#[derive(Debug, Default)]
+struct TimeOrder {
+    last: Option<(f64, u64)>,
+}
+
+impl TimeOrder {
+    fn check(&mut self, row: &super::Row<'_>, t: f64) -> Result<(), InputError> {
+        if let Some((prev, prev_line)) = self.last {
+            if t == prev {
+                return Err(row.error(0, format!("duplicate time {t} (also on line {prev_line})")));
+            }
+            if t < prev {
+                return Err(row.error(
+                    0,
+                    format!("time goes backwards: {t} after {prev} (line {prev_line})"),
+                ));
+            }
+        }
+        self.last = Some((t, row.line));
+        Ok(())
+    }
+}
+
+/// Streaming reader of `imu.csv`.
+#[derive(Debug)]
+pub struct ImuReader {
+    rows: CsvRowReader,
+    form: ImuForm,
+    order: TimeOrder,
+    first_intervals: Vec<f64>,
+    nominal_dt_s: Option<f64>,
+    gaps: Vec<ImuGap>,
+    gap_count: u64,
+    rows_read: u64,
+}
+
+impl ImuReader {
+    pub fn open(path: &Path) -> Result<Self, InputError> {
+        let rows = CsvRowReader::open(path)?;
+        let form = if rows.header().first().map(String::as_str) == Some("t")
+            && rows.header().get(1).map(String::as_str) == Some("dthx")
+        {
+            ImuForm::Increments
+        } else {
+            ImuForm::Rates
+        };
+        if rows.expect_header(form.header(), 0).is_err() {
+            return Err(rows.header_error(format!(
+                "header is '{}', expected '{}' or '{}'",
+                rows.header().join(","),
+                ImuForm::RATES_HEADER.join(","),
+                ImuForm::INCREMENTS_HEADER.join(",")
+            )));
+        }
+        Ok(Self {
+            rows,
+            form,
+            order: TimeOrder::default(),
+            first_intervals: Vec::with_capacity(NOMINAL_PERIOD_WINDOW),
+            nominal_dt_s: None,
+            gaps: Vec::new(),
+            gap_count: 0,
+            rows_read: 0,
+        })
+    }
+
+    pub fn form(&self) -> ImuForm {
+        self.form
+    }
+
+    /// Gaps found so far (the first [`MAX_GAPS_KEPT`]).
+    pub fn gaps(&self) -> &[ImuGap] {
+        &self.gaps
+    }
+
+    /// All gaps found so far.
+    pub fn gap_count(&self) -> u64 {
+        self.gap_count
+    }
+
+    /// The nominal sample period once established (median of the first intervals).
+    pub fn nominal_dt_s(&self) -> Option<f64> {
+        self.nominal_dt_s
+    }
+
+    pub fn rows_read(&self) -> u64 {
+        self.rows_read
+    }
+
+    fn track_interval(&mut self, line: u64, t_before: f64, t: f64) {
+        let dt = t - t_before;
+        let nominal = match self.nominal_dt_s {
+            Some(n) => n,
+            None => {
+                self.first_intervals.push(dt);
+                if self.first_intervals.len() < NOMINAL_PERIOD_WINDOW {
+                    return;
+                }
+                let mut sorted = self.first_intervals.clone();
+                sorted.sort_by(f64::total_cmp);
+                let median = sorted[sorted.len() / 2];
+                self.nominal_dt_s = Some(median);
+                // Re-check the intervals seen before the period was known.
+                let early: Vec<f64> = self.first_intervals.clone();
+                let mut t_end = t;
+                for (k, &d) in early.iter().enumerate().rev() {
+                    let first_line = line - (early.len() - 1 - k) as u64;
+                    self.record_gap_if_long(first_line, t_end - d, t_end, median);
+                    t_end -= d;
+                }
+                return;
+            }
+        };
+        self.record_gap_if_long(line, t_before, t, nominal);
+    }
+
+    fn record_gap_if_long(&mut self, line: u64, t_before: f64, t_after: f64, nominal: f64) {
+        let dt = t_after - t_before;
+        if dt < GAP_FACTOR * nominal {
+            return;
+        }
+        let gap = ImuGap {
+            line,
+            t_before,
+            t_after,
+            missing_samples: ((dt / nominal).round() as u64).saturating_sub(1),
+        };
+        tracing::warn!(
+            "{}:{}: field 't': gap of {:.6} s ({} samples missing) after t={}",
+            self.rows.path().display(),
+            line,
+            dt,
+            gap.missing_samples,
+            t_before
+        );
+        self.gap_count += 1;
+        if self.gaps.len() < MAX_GAPS_KEPT {
+            self.gaps.push(gap);
+        }
+    }
+}
+
+impl Iterator for ImuReader {
+    type Item = Result<ImuRecord, InputError>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        let prev = self.order.last;
+        let parsed = {
+            let row = match self.rows.next_row()? {
+                Ok(r) => r,
+                Err(e) => return Some(Err(e)),
+            };
+            (|| {
+                let t = row.f64(0)?;
+                self.order.check(&row, t)?;
+                let mut v = [0.0; 6];
+                for (i, x) in v.iter_mut().enumerate() {
+                    *x = row.f64(i + 1)?;
+                }
+                Ok((
+                    row.line,
+                    ImuRecord {
+                        t,
+                        gyro: [v[0], v[1], v[2]],
+                        accel: [v[3], v[4], v[5]],
+                    },
+                ))
+            })()
+        };
+        match parsed {
+            Err(e) => Some(Err(e)),
+            Ok((line, rec)) => {
+                self.rows_read += 1;
+                if let Some((t_prev, _)) = prev {
+                    self.track_interval(line, t_prev, rec.t);
+                }
+                Some(Ok(rec))
+            }
+        }
+    }
+}
+
+/// One odometer row: cumulative distance (m) of each wheel since launch.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct OdometerRecord {
+    pub t: f64,
+    pub wheels: usize,
+    pub d: [f64; MAX_WHEELS],
+}
+
+impl OdometerRecord {
+    pub fn distances(&self) -> &[f64] {
+        &self.d[..self.wheels]
+    }
+}
+
+/// Streaming reader of `odometer.csv` (`t,d1[,d2,...]`).
+#[derive(Debug)]
+pub struct OdometerReader {
+    rows: CsvRowReader,
+    wheels: usize,
+    order: TimeOrder,
+}
+
+impl OdometerReader {
+    pub fn open(path: &Path) -> Result<Self, InputError> {
+        let rows = CsvRowReader::open(path)?;
+        let h = rows.header();
+        let wheels = h.len().saturating_sub(1);
+        let expected: Vec<String> = std::iter::once("t".to_owned())
+            .chain((1..=wheels).map(|i| format!("d{i}")))
+            .collect();
+        if wheels == 0 || *h != expected[..] {
+            return Err(rows.header_error(format!("header is '{}', expected 't,d1[,d2,...]'", h.join(","))));
+        }
+        if wheels > MAX_WHEELS {
+            return Err(rows.header_error(format!("{wheels} wheels, at most {MAX_WHEELS} are supported")));
+        }
+        Ok(Self {
+            rows,
+            wheels,
+            order: TimeOrder::default(),
+        })
+    }
+
+    pub fn wheels(&self) -> usize {
+        self.wheels
+    }
+}
+
+impl Iterator for OdometerReader {
+    type Item = Result<OdometerRecord, InputError>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        let row = match self.rows.next_row()? {
+            Ok(r) => r,
+            Err(e) => return Some(Err(e)),
+        };
+        Some((|| {
+            let t = row.f64(0)?;
+            self.order.check(&row, t)?;
+            let mut rec = OdometerRecord {
+                t,
+                wheels: self.wheels,
+                d: [0.0; MAX_WHEELS],
+            };
+            for i in 0..self.wheels {
+                rec.d[i] = row.f64(i + 1)?;
+            }
+            Ok(rec)
+        })())
+    }
+}
+
+/// Writes `imu.csv` in the given form.
+pub fn write_imu<'a>(
+    path: &Path,
+    form: ImuForm,
+    rows: impl IntoIterator<Item = &'a ImuRecord>,
+) -> std::io::Result<()> {
+    let mut w = CsvWriter::create(path, form.header())?;
+    let mut line = String::new();
+    for r in rows {
+        line.clear();
+        push_f64s(
+            &mut line,
+            &[
+                r.t, r.gyro[0], r.gyro[1], r.gyro[2], r.accel[0], r.accel[1], r.accel[2],
+            ],
+        );
+        w.write_raw(&line)?;
+    }
+    w.finish()
+}
+
+/// Writes `odometer.csv` with `wheels` columns.
+pub fn write_odometer<'a>(
+    path: &Path,
+    wheels: usize,
+    rows: impl IntoIterator<Item = &'a OdometerRecord>,
+) -> std::io::Result<()> {
+    let header: Vec<String> = std::iter::once("t".to_owned())
+        .chain((1..=wheels).map(|i| format!("d{i}")))
+        .collect();
+    let header_refs: Vec<&str> = header.iter().map(String::as_str).collect();
+    let mut w = CsvWriter::create(path, &header_refs)?;
+    let mut line = String::new();
+    for r in rows {
+        line.clear();
+        push_f64s(&mut line, &[r.t]);
+        push_f64s(&mut line, &r.d[..wheels]);
+        w.write_raw(&line)?;
+    }
+    w.finish()
+}
