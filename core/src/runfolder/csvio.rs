@@ -226,10 +226,13 @@ pub fn read_all<T: CsvRecord>(path: &Path) -> Result<Vec<T>, InputError> {
     Ok(out)
 }
 
-/// A buffered CSV writer with the contract's header line.
+/// A buffered CSV writer with the contract's header line. It writes to `<name>.partial`
+/// and renames on [`CsvWriter::finish`], so a reader never sees a half-written file.
 pub struct CsvWriter {
     out: BufWriter<File>,
     line: String,
+    partial: PathBuf,
+    path: PathBuf,
 }
 
 impl std::fmt::Debug for CsvWriter {
@@ -240,11 +243,14 @@ impl std::fmt::Debug for CsvWriter {
 
 impl CsvWriter {
     pub fn create(path: &Path, header: &[&str]) -> std::io::Result<Self> {
-        let mut out = BufWriter::with_capacity(1 << 16, File::create(path)?);
+        let partial = partial_path(path);
+        let mut out = BufWriter::with_capacity(1 << 16, File::create(&partial)?);
         writeln!(out, "{}", header.join(","))?;
         Ok(Self {
             out,
             line: String::new(),
+            partial,
+            path: path.to_path_buf(),
         })
     }
 
@@ -261,10 +267,19 @@ impl CsvWriter {
         self.out.write_all(b"\n")
     }
 
+    /// Flushes, syncs and renames the file into place.
     pub fn finish(mut self) -> std::io::Result<()> {
         self.out.flush()?;
-        self.out.get_ref().sync_data()
+        self.out.get_ref().sync_data()?;
+        std::fs::rename(&self.partial, &self.path)
     }
+}
+
+/// `<path>.partial`: where a file is written before it is renamed into place.
+pub fn partial_path(path: &Path) -> PathBuf {
+    let mut name = path.file_name().unwrap_or_default().to_os_string();
+    name.push(".partial");
+    path.with_file_name(name)
 }
 
 /// Writes records to `path` with the record type's header.

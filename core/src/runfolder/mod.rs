@@ -10,7 +10,7 @@ mod records;
 mod sensors;
 
 pub use config::{AgmSpec, EndConfig, ImuSpec, OdometerSpec, PipeSpec, RunConfig, StartConfig};
-pub use csvio::{read_all, write_csv, CsvRecord, CsvRowReader, CsvWriter, Row};
+pub use csvio::{partial_path, read_all, write_csv, CsvRecord, CsvRowReader, CsvWriter, Row};
 pub use records::{
     AgmRecord, FeatureOut, FeatureRecord, FeatureTruth, JunctionRow, JunctionTruth, Landmark, TallyRow,
     TrajectoryRow, TruthRow,
