@@ -8,6 +8,7 @@ use std::path::Path;
 pub const FORMAT_VERSION: u32 = 1;
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct RunConfig {
     pub format_version: u32,
     pub start: StartConfig,
@@ -23,6 +24,7 @@ pub struct RunConfig {
 
 /// Launcher: position and the surveyed direction of the first pipe segment.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct StartConfig {
     pub lat: f64,
     pub lon: f64,
@@ -37,6 +39,7 @@ pub struct StartConfig {
 
 /// Receiver position, a final coordinate update.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct EndConfig {
     pub lat: f64,
     pub lon: f64,
@@ -48,6 +51,7 @@ pub struct EndConfig {
 
 /// IMU 1-sigma specs as a datasheet gives them.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct ImuSpec {
     /// deg/sqrt(h)
     pub gyro_arw: f64,
@@ -64,6 +68,7 @@ pub struct ImuSpec {
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct OdometerSpec {
     /// relative, 1 sigma
     pub scale_std: f64,
@@ -72,12 +77,14 @@ pub struct OdometerSpec {
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct AgmSpec {
     /// m, 1 sigma, DGPS survey of the markers
     pub position_std: f64,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct PipeSpec {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub outer_diameter_m: Option<f64>,

@@ -51,7 +51,13 @@ impl CsvRowReader {
             return Err(InputError::file(path, "empty file: no header line"));
         }
         r.header_line = r.line_no;
-        r.header = r.buf.trim().split(',').map(|s| s.trim().to_owned()).collect();
+        r.header = r
+            .buf
+            .trim_start_matches('\u{feff}')
+            .trim()
+            .split(',')
+            .map(|s| s.trim().to_owned())
+            .collect();
         Ok(r)
     }
 

@@ -413,7 +413,7 @@ impl CsvRecord for FeatureOut {
     const HEADER: &'static [&'static str] =
         &["distance", "id", "kind", "clock", "t", "lat", "lon", "h", "std_h"];
     fn parse(row: &Row<'_>) -> Result<Self, InputError> {
-        Ok(Self {
+        let r = Self {
             distance: row.f64(0)?,
             id: row.text(1)?,
             kind: row.text(2)?,
@@ -423,7 +423,9 @@ impl CsvRecord for FeatureOut {
             lon: row.f64(6)?,
             h: row.f64(7)?,
             std_h: row.f64(8)?,
-        })
+        };
+        check_lat_lon(row, 5, r.lat, r.lon)?;
+        Ok(r)
     }
     fn write_fields(&self, out: &mut String) {
         push_f64s(out, &[self.distance]);
@@ -478,7 +480,7 @@ impl CsvRecord for TallyRow {
             "1" => true,
             other => return Err(row.error(10, format!("expected 0 or 1, got '{other}'"))),
         };
-        Ok(Self {
+        let r = Self {
             joint,
             distance: row.f64(1)?,
             length: row.f64(2)?,
@@ -491,7 +493,9 @@ impl CsvRecord for TallyRow {
             curv_v: row.f64(9)?,
             bend,
             strain_pct: row.f64(11)?,
-        })
+        };
+        check_lat_lon(row, 3, r.lat, r.lon)?;
+        Ok(r)
     }
     fn write_fields(&self, out: &mut String) {
         use std::fmt::Write as _;

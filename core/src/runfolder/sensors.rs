@@ -93,11 +93,13 @@ pub struct ImuReader {
     rows: CsvRowReader,
     form: ImuForm,
     order: TimeOrder,
-    first_intervals: Vec<f64>,
+    /// (line, t_before, t_after) of the intervals before the nominal period is known.
+    first_intervals: Vec<(u64, f64, f64)>,
     nominal_dt_s: Option<f64>,
     gaps: Vec<ImuGap>,
     gap_count: u64,
     rows_read: u64,
+    reported_empty: bool,
 }
 
 impl ImuReader {
@@ -127,6 +129,7 @@ impl ImuReader {
             gaps: Vec::new(),
             gap_count: 0,
             rows_read: 0,
+            reported_empty: false,
         })
     }
 
@@ -154,30 +157,30 @@ impl ImuReader {
     }
 
     fn track_interval(&mut self, line: u64, t_before: f64, t: f64) {
-        let dt = t - t_before;
-        let nominal = match self.nominal_dt_s {
-            Some(n) => n,
+        match self.nominal_dt_s {
+            Some(nominal) => self.record_gap_if_long(line, t_before, t, nominal),
             None => {
-                self.first_intervals.push(dt);
-                if self.first_intervals.len() < NOMINAL_PERIOD_WINDOW {
-                    return;
+                self.first_intervals.push((line, t_before, t));
+                if self.first_intervals.len() == NOMINAL_PERIOD_WINDOW {
+                    self.settle_nominal_period();
                 }
-                let mut sorted = self.first_intervals.clone();
-                sorted.sort_by(f64::total_cmp);
-                let median = sorted[sorted.len() / 2];
-                self.nominal_dt_s = Some(median);
-                // Re-check the intervals seen before the period was known.
-                let early: Vec<f64> = self.first_intervals.clone();
-                let mut t_end = t;
-                for (k, &d) in early.iter().enumerate().rev() {
-                    let first_line = line - (early.len() - 1 - k) as u64;
-                    self.record_gap_if_long(first_line, t_end - d, t_end, median);
-                    t_end -= d;
-                }
-                return;
             }
-        };
-        self.record_gap_if_long(line, t_before, t, nominal);
+        }
+    }
+
+    /// Fixes the nominal period as the median of the intervals seen so far and checks
+    /// those intervals for gaps (each with its own line).
+    fn settle_nominal_period(&mut self) {
+        if self.first_intervals.is_empty() {
+            return;
+        }
+        let mut dts: Vec<f64> = self.first_intervals.iter().map(|&(_, a, b)| b - a).collect();
+        dts.sort_by(f64::total_cmp);
+        let median = dts[dts.len() / 2];
+        self.nominal_dt_s = Some(median);
+        for (line, a, b) in std::mem::take(&mut self.first_intervals) {
+            self.record_gap_if_long(line, a, b, median);
+        }
     }
 
     fn record_gap_if_long(&mut self, line: u64, t_before: f64, t_after: f64, nominal: f64) {
@@ -206,15 +209,30 @@ impl ImuReader {
     }
 }
 
+impl ImuReader {
+    /// At the end: a short file still gets its gap check; a file without data rows is an error.
+    fn end_of_file(&mut self) -> Option<Result<ImuRecord, InputError>> {
+        if self.nominal_dt_s.is_none() {
+            self.settle_nominal_period();
+        }
+        if self.rows_read == 0 && !self.reported_empty {
+            self.reported_empty = true;
+            return Some(Err(InputError::file(self.rows.path(), "no data rows")));
+        }
+        None
+    }
+}
+
 impl Iterator for ImuReader {
     type Item = Result<ImuRecord, InputError>;
 
     fn next(&mut self) -> Option<Self::Item> {
         let prev = self.order.last;
         let parsed = {
-            let row = match self.rows.next_row()? {
-                Ok(r) => r,
-                Err(e) => return Some(Err(e)),
+            let row = match self.rows.next_row() {
+                Some(Ok(r)) => r,
+                Some(Err(e)) => return Some(Err(e)),
+                None => return self.end_of_file(),
             };
             (|| {
                 let t = row.f64(0)?;
@@ -266,6 +284,8 @@ pub struct OdometerReader {
     rows: CsvRowReader,
     wheels: usize,
     order: TimeOrder,
+    rows_read: u64,
+    reported_empty: bool,
 }
 
 impl OdometerReader {
@@ -286,6 +306,8 @@ impl OdometerReader {
             rows,
             wheels,
             order: TimeOrder::default(),
+            rows_read: 0,
+            reported_empty: false,
         })
     }
 
@@ -298,10 +320,16 @@ impl Iterator for OdometerReader {
     type Item = Result<OdometerRecord, InputError>;
 
     fn next(&mut self) -> Option<Self::Item> {
-        let row = match self.rows.next_row()? {
-            Ok(r) => r,
-            Err(e) => return Some(Err(e)),
+        let row = match self.rows.next_row() {
+            Some(Ok(r)) => r,
+            Some(Err(e)) => return Some(Err(e)),
+            None if self.rows_read == 0 && !self.reported_empty => {
+                self.reported_empty = true;
+                return Some(Err(InputError::file(self.rows.path(), "no data rows")));
+            }
+            None => return None,
         };
+        self.rows_read += 1;
         Some((|| {
             let t = row.f64(0)?;
             self.order.check(&row, t)?;
