@@ -1,0 +1,253 @@
+//! Launcher alignment: consumes the static increments of the launcher phase and
+//! `run.toml` `[start]`; emits the initial [`NavState`] (levelled from the mean specific
+//! force, heading surveyed, position from `[start]`, velocity zero).
+
+use crate::NavState;
+use nalgebra::Vector3;
+use pignav_core::attitude::dcm_from_euler;
+use pignav_core::earth::normal_gravity;
+use pignav_core::imu::ImuIncrement;
+use pignav_core::runfolder::StartConfig;
+
+/// Largest relative deviation of |mean f| from normal gravity for a static launcher
+/// (5 %: covers a 50 mg accelerometer bias, rejects a moving PIG).
+pub const ALIGN_GRAVITY_TOLERANCE: f64 = 0.05;
+/// Largest mean angular rate (rad/s) for a static launcher (0.01 rad/s ≈ 0.6 °/s: well
+/// above MEMS gyro bias plus Earth rate, well below any handling motion).
+pub const ALIGN_MAX_RATE_RAD_S: f64 = 0.01;
+
+/// Why the alignment cannot produce an initial state.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum AlignError {
+    #[error("alignment: no static IMU increments accumulated")]
+    NoData,
+    #[error("run.toml: field 'start.{field}': {message}")]
+    BadStart { field: &'static str, message: String },
+    #[error(
+        "alignment: launcher not static: mean specific force {measured_mps2:.4} m/s² vs gravity {expected_mps2:.4} m/s², mean rate {rate_rad_s:.2e} rad/s"
+    )]
+    NotStatic {
+        measured_mps2: f64,
+        expected_mps2: f64,
+        rate_rad_s: f64,
+    },
+}
+
+/// Accumulates static increments; [`StaticAlignment::finish`] levels from their mean.
+#[derive(Debug, Clone, Default)]
+pub struct StaticAlignment {
+    sum_dtheta_rad: Vector3<f64>,
+    sum_dv_mps: Vector3<f64>,
+    sum_dt_s: f64,
+    accepted: u64,
+    rejected: u64,
+}
+
+impl StaticAlignment {
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Adds one increment; a non-finite one or dt ≤ 0 is skipped and counted.
+    pub fn push(&mut self, inc: &ImuIncrement) {
+        let ok = inc.dt_s.is_finite()
+            && inc.dt_s > 0.0
+            && inc.dtheta_rad.iter().all(|x| x.is_finite())
+            && inc.dv_mps.iter().all(|x| x.is_finite());
+        if !ok {
+            self.rejected += 1;
+            return;
+        }
+        self.sum_dtheta_rad += inc.dtheta_rad;
+        self.sum_dv_mps += inc.dv_mps;
+        self.sum_dt_s += inc.dt_s;
+        self.accepted += 1;
+    }
+
+    /// Increments accumulated and skipped.
+    pub fn counts(&self) -> (u64, u64) {
+        (self.accepted, self.rejected)
+    }
+
+    /// Static time accumulated (s).
+    pub fn duration_s(&self) -> f64 {
+        self.sum_dt_s
+    }
+
+    /// Mean specific force f^b (m/s²), `None` before any increment.
+    pub fn mean_specific_force(&self) -> Option<Vector3<f64>> {
+        (self.accepted > 0).then(|| self.sum_dv_mps / self.sum_dt_s)
+    }
+
+    /// Mean angular rate ω_ib^b (rad/s), `None` before any increment.
+    pub fn mean_rate(&self) -> Option<Vector3<f64>> {
+        (self.accepted > 0).then(|| self.sum_dtheta_rad / self.sum_dt_s)
+    }
+
+    /// The initial state at `t_s`: roll = atan2(−f_y, −f_z), pitch = atan2(f_x,
+    /// √(f_y² + f_z²)) (Groves eq. 5.101-ish, levelling), heading from `[start] heading`.
+    pub fn finish(&self, start: &StartConfig, t_s: f64) -> Result<NavState, AlignError> {
+        check_start(start)?;
+        let f = self.mean_specific_force().ok_or(AlignError::NoData)?;
+        let rate = self.mean_rate().ok_or(AlignError::NoData)?;
+        let lat_rad = start.lat.to_radians();
+        let expected = normal_gravity(lat_rad, start.h);
+        let measured = f.norm();
+        if (measured - expected).abs() > ALIGN_GRAVITY_TOLERANCE * expected
+            || rate.norm() > ALIGN_MAX_RATE_RAD_S
+        {
+            return Err(AlignError::NotStatic {
+                measured_mps2: measured,
+                expected_mps2: expected,
+                rate_rad_s: rate.norm(),
+            });
+        }
+        let roll = (-f.y).atan2(-f.z);
+        let pitch = f.x.atan2(f.y.hypot(f.z));
+        Ok(NavState {
+            t_s,
+            lat_rad,
+            lon_rad: start.lon.to_radians(),
+            h_m: start.h,
+            v_ned_mps: Vector3::zeros(),
+            c_bn: dcm_from_euler(roll, pitch, start.heading.to_radians()),
+        })
+    }
+}
+
+/// The ranges `RunConfig` validates, re-checked because a `StartConfig` can be built by hand.
+fn check_start(s: &StartConfig) -> Result<(), AlignError> {
+    let check = |field: &'static str, v: f64, lo: f64, hi: f64| {
+        if v.is_finite() && (lo..=hi).contains(&v) {
+            Ok(())
+        } else {
+            Err(AlignError::BadStart {
+                field,
+                message: format!("{v} is outside [{lo}, {hi}]"),
+            })
+        }
+    };
+    check("lat", s.lat, -90.0, 90.0)?;
+    check("lon", s.lon, -180.0, 180.0)?;
+    check("h", s.h, -11_000.0, 9_000.0)?;
+    check("heading", s.heading, -360.0, 360.0)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use pignav_core::attitude::euler_from_dcm;
+    use pignav_core::earth::gravity_ned;
+
+    fn start() -> StartConfig {
+        StartConfig {
+            lat: 45.0,
+            lon: -75.0,
+            h: 80.0,
+            heading: 90.0,
+            heading_std: 0.5,
+            static_s: 60.0,
+        }
+    }
+
+    /// Exact static increments for a body at (roll, pitch, heading) at `start`.
+    fn static_increments(roll: f64, pitch: f64, heading: f64, n: usize) -> Vec<ImuIncrement> {
+        let lat = 45f64.to_radians();
+        let c_bn = dcm_from_euler(roll, pitch, heading);
+        let f_b = c_bn.transpose() * -gravity_ned(lat, 80.0);
+        let w_b = c_bn.transpose() * pignav_core::earth::earth_rate_ned(lat);
+        let dt = 0.0025;
+        (1..=n)
+            .map(|k| ImuIncrement {
+                t_s: k as f64 * dt,
+                dt_s: dt,
+                dtheta_rad: w_b * dt,
+                dv_mps: f_b * dt,
+            })
+            .collect()
+    }
+
+    #[test]
+    fn levels_from_exact_static_increments() {
+        for &(roll, pitch) in &[(0.0, 0.0), (0.3, -0.2), (-2.5, 1.1), (3.0, 0.05)] {
+            let mut a = StaticAlignment::new();
+            for inc in static_increments(roll, pitch, 2.0, 24_000) {
+                a.push(&inc);
+            }
+            let s = a.finish(&start(), 60.0).unwrap();
+            let (r, p, y) = euler_from_dcm(&s.c_bn);
+            assert!((r - roll).abs() < 1e-9, "roll {r} vs {roll}");
+            assert!((p - pitch).abs() < 1e-9, "pitch {p} vs {pitch}");
+            // Heading comes from run.toml, not from the (unobservable) body heading.
+            assert!((y - 90f64.to_radians()).abs() < 1e-12);
+            assert_eq!(
+                (s.lat_rad, s.lon_rad, s.h_m),
+                (45f64.to_radians(), (-75f64).to_radians(), 80.0)
+            );
+            assert_eq!(s.v_ned_mps, Vector3::zeros());
+            assert_eq!(s.t_s, 60.0);
+        }
+    }
+
+    #[test]
+    fn bad_heading_and_missing_data_are_errors() {
+        let mut a = StaticAlignment::new();
+        assert_eq!(a.finish(&start(), 0.0), Err(AlignError::NoData));
+        for inc in static_increments(0.0, 0.0, 0.0, 10) {
+            a.push(&inc);
+        }
+        for bad in [f64::NAN, 400.0, -361.0, f64::INFINITY] {
+            let s = StartConfig {
+                heading: bad,
+                ..start()
+            };
+            match a.finish(&s, 0.0) {
+                Err(AlignError::BadStart { field, .. }) => assert_eq!(field, "heading"),
+                other => panic!("heading {bad}: {other:?}"),
+            }
+        }
+        let msg = a
+            .finish(
+                &StartConfig {
+                    heading: 400.0,
+                    ..start()
+                },
+                0.0,
+            )
+            .unwrap_err()
+            .to_string();
+        assert_eq!(msg, "run.toml: field 'start.heading': 400 is outside [-360, 360]");
+        // -90° is a valid heading (RunConfig accepts [-360, 360]).
+        assert!(a
+            .finish(
+                &StartConfig {
+                    heading: -90.0,
+                    ..start()
+                },
+                0.0
+            )
+            .is_ok());
+    }
+
+    #[test]
+    fn moving_launcher_and_bad_increments() {
+        let mut a = StaticAlignment::new();
+        for mut inc in static_increments(0.0, 0.0, 0.0, 100) {
+            inc.dv_mps *= 1.2; // 20 % too much specific force: accelerating.
+            a.push(&inc);
+        }
+        a.push(&ImuIncrement {
+            dt_s: f64::NAN,
+            ..Default::default()
+        });
+        a.push(&ImuIncrement {
+            dt_s: 0.0,
+            ..Default::default()
+        });
+        assert_eq!(a.counts(), (100, 2));
+        assert!(matches!(
+            a.finish(&start(), 0.0),
+            Err(AlignError::NotStatic { .. })
+        ));
+    }
+}

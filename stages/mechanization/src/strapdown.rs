@@ -1,0 +1,491 @@
+//! The strapdown mechanization: one IMU increment in, one [`NavState`] out.
+//!
+//! Algorithm (Savage 1998, Strapdown Inertial Navigation Integration Algorithm Design I/II;
+//! Groves 2013 §5.4–5.5), every term second-order accurate or better:
+//! - attitude, body side: φ = Δθ_k + (1/12) Δθ_{k−1} × Δθ_k (two-sample coning, Groves
+//!   eq. 5.97–5.98), C_b(k)^b(k−1) = Rodrigues(φ) exactly;
+//! - attitude, navigation side: ζ = (ω_ie^n + ω_en^n) dt at the interval midpoint,
+//!   C_n(k−1)^n(k) = Rodrigues(−ζ); C_b^n(k) = C_n(k−1)^n(k) C_b^n(k−1) C_b(k)^b(k−1);
+//! - velocity: Δv_sf^b = C̄(Δθ) Δv + (1/12)(Δθ_{k−1} × Δv_k + Δv_{k−1} × Δθ_k), where
+//!   C̄ = ∫₀¹ exp(s[Δθ×]) ds is the exact constant-rate rotation compensation (Groves
+//!   §5.5, precision specific-force transformation; its first-order part is ½ Δθ × Δv)
+//!   and the second term is sculling;
+//!   Δv_sf^n = (I − ½[ζ×]) C_b^n(k−1) Δv_sf^b; gravity and Coriolis at the midpoint;
+//! - position: trapezoid of old and new velocity through `geodetic_rates` at the midpoint.
+//!
+//! Unequal intervals: the coning/sculling terms assume a rate linear in time across the two
+//! intervals; for dt_k ≠ dt_{k−1} they are rescaled by 2 dt_k² / (dt_{k−1}(dt_k + dt_{k−1}))
+//! (= 1 for equal intervals), and dropped when the ratio exceeds `max_dt_ratio`.
+//!
+//! Bad increments (non-finite, dt ≤ 0, not later than the state, implausible magnitude)
+//! are skipped and counted in [`StepStats`]; they never reach the state. An increment whose
+//! start does not meet the state's time is integrated (its own dt) and counted as a
+//! discontinuity; the coning/sculling history is dropped across it.
+//!
+//! The first increment (and the first after a discontinuity) has no Δθ_{k−1}: its coning
+//! and sculling terms are zero, a one-time error of (1/12)|Δθ_{k−1} × Δθ_k| (≈ 4e-9 rad
+//! when starting mid-way in a 4 rad/s rolling turn at 400 Hz, nothing from the launcher).
+
+use crate::NavState;
+use nalgebra::{Matrix3, Vector3};
+use pignav_core::attitude::{dcm_from_rotation_vector, orthonormalize, wrap_pi};
+use pignav_core::earth::{earth_rate_ned, geodetic_rates, gravity_ned, transport_rate_ned};
+use pignav_core::imu::ImuIncrement;
+use serde::{Deserialize, Serialize};
+
+/// Settings of the mechanization (a `[mechanization]` table of pignav.toml).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct StrapdownConfig {
+    /// Re-orthonormalise C_b^n every n steps (0: never). Default 100: the drift of a
+    /// product of exact Rodrigues matrices is ~1e-16 per step, so 100 steps keep it
+    /// ≤ 1e-14 while costing < 1 ns per step.
+    pub orthonormalize_every_n: u32,
+    /// Two-sample coning correction (default true). Off only for studies.
+    pub coning: bool,
+    /// Two-sample sculling correction (default true). Off only for studies.
+    pub sculling: bool,
+    /// Largest dt_k/dt_{k−1} (or inverse) for which the previous increment still feeds the
+    /// coning/sculling terms (default 4): beyond it the linear-rate model across both
+    /// intervals is not credible and the step is taken as a first step.
+    pub max_dt_ratio: f64,
+    /// An increment whose start differs from the state time by more than this (s) counts
+    /// as a discontinuity (default 1e-6 s: timestamps print with µs resolution).
+    pub time_tolerance_s: f64,
+    /// Increments with a mean rate above this (rad/s) are rejected as implausible
+    /// (default 100 rad/s, three times the range of a 2000 °/s MEMS gyro).
+    pub max_rate_rad_s: f64,
+    /// Increments with a mean specific force above this (m/s²) are rejected as
+    /// implausible (default 2000 m/s², ≈ 200 g, the range of shock-rated MEMS).
+    pub max_specific_force_mps2: f64,
+}
+
+impl Default for StrapdownConfig {
+    fn default() -> Self {
+        Self {
+            orthonormalize_every_n: 100,
+            coning: true,
+            sculling: true,
+            max_dt_ratio: 4.0,
+            time_tolerance_s: 1e-6,
+            max_rate_rad_s: 100.0,
+            max_specific_force_mps2: 2000.0,
+        }
+    }
+}
+
+/// Counters of accepted and skipped input.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(default)]
+pub struct StepStats {
+    /// Increments integrated.
+    pub accepted: u64,
+    /// Skipped: a non-finite field.
+    pub rejected_non_finite: u64,
+    /// Skipped: dt ≤ 0.
+    pub rejected_dt: u64,
+    /// Skipped: end time not later than the state time.
+    pub rejected_out_of_order: u64,
+    /// Skipped: rate or specific force beyond the configured limits.
+    pub rejected_implausible: u64,
+    /// Integrated, but the increment's start did not meet the state time.
+    pub discontinuities: u64,
+    /// Corrections ignored because a component was not finite.
+    pub rejected_corrections: u64,
+}
+
+impl StepStats {
+    /// All skipped increments.
+    pub fn rejected(&self) -> u64 {
+        self.rejected_non_finite + self.rejected_dt + self.rejected_out_of_order + self.rejected_implausible
+    }
+}
+
+enum Reject {
+    NonFinite,
+    Dt,
+    OutOfOrder,
+    Implausible,
+}
+
+/// The strapdown mechanization stage.
+#[derive(Debug, Clone)]
+pub struct Strapdown {
+    config: StrapdownConfig,
+    state: NavState,
+    gyro_bias_rad_s: Vector3<f64>,
+    accel_bias_mps2: Vector3<f64>,
+    /// The last increment after bias compensation.
+    last: Option<ImuIncrement>,
+    /// Whether `last` is adjacent to the next increment (feeds coning/sculling).
+    history_valid: bool,
+    /// (L̇, λ̇, ḣ) of the last step, to extrapolate the midpoint position.
+    geodetic_rate_prev: Vector3<f64>,
+    /// Mean NED acceleration of the last step, to extrapolate the midpoint velocity.
+    accel_ned_prev_mps2: Vector3<f64>,
+    steps_since_orthonormalize: u32,
+    stats: StepStats,
+}
+
+impl Strapdown {
+    pub fn new(initial: NavState, config: StrapdownConfig) -> Self {
+        Self {
+            config,
+            state: initial,
+            gyro_bias_rad_s: Vector3::zeros(),
+            accel_bias_mps2: Vector3::zeros(),
+            last: None,
+            history_valid: false,
+            geodetic_rate_prev: Vector3::zeros(),
+            accel_ned_prev_mps2: Vector3::zeros(),
+            steps_since_orthonormalize: 0,
+            stats: StepStats::default(),
+        }
+    }
+
+    pub fn state(&self) -> &NavState {
+        &self.state
+    }
+
+    pub fn config(&self) -> &StrapdownConfig {
+        &self.config
+    }
+
+    pub fn stats(&self) -> &StepStats {
+        &self.stats
+    }
+
+    pub fn gyro_bias_rad_s(&self) -> Vector3<f64> {
+        self.gyro_bias_rad_s
+    }
+
+    pub fn accel_bias_mps2(&self) -> Vector3<f64> {
+        self.accel_bias_mps2
+    }
+
+    /// The last increment after bias compensation (the filter needs f^b and ω^b for its F
+    /// matrix). `None` before the first accepted increment.
+    pub fn last_compensated(&self) -> Option<&ImuIncrement> {
+        self.last.as_ref()
+    }
+
+    /// Sets the running bias estimates (e.g. from a previous run's calibration).
+    pub fn set_biases(&mut self, gyro_rad_s: Vector3<f64>, accel_mps2: Vector3<f64>) {
+        self.gyro_bias_rad_s = gyro_rad_s;
+        self.accel_bias_mps2 = accel_mps2;
+    }
+
+    /// One IMU increment (bias-compensated inside with the running bias estimates).
+    /// A bad increment is skipped and counted in [`Strapdown::stats`].
+    pub fn step(&mut self, inc: &ImuIncrement) -> &NavState {
+        if let Err(r) = self.check(inc) {
+            let s = &mut self.stats;
+            match r {
+                Reject::NonFinite => s.rejected_non_finite += 1,
+                Reject::Dt => s.rejected_dt += 1,
+                Reject::OutOfOrder => s.rejected_out_of_order += 1,
+                Reject::Implausible => s.rejected_implausible += 1,
+            }
+            return &self.state;
+        }
+        if (inc.t_s - inc.dt_s - self.state.t_s).abs() > self.config.time_tolerance_s {
+            self.stats.discontinuities += 1;
+            self.history_valid = false;
+        }
+        let comp = ImuIncrement {
+            t_s: inc.t_s,
+            dt_s: inc.dt_s,
+            dtheta_rad: inc.dtheta_rad - self.gyro_bias_rad_s * inc.dt_s,
+            dv_mps: inc.dv_mps - self.accel_bias_mps2 * inc.dt_s,
+        };
+        self.integrate(&comp);
+        self.last = Some(comp);
+        self.history_valid = true;
+        self.stats.accepted += 1;
+        &self.state
+    }
+
+    fn check(&self, inc: &ImuIncrement) -> Result<(), Reject> {
+        let finite = inc.t_s.is_finite()
+            && inc.dt_s.is_finite()
+            && inc.dtheta_rad.iter().all(|x| x.is_finite())
+            && inc.dv_mps.iter().all(|x| x.is_finite());
+        if !finite {
+            return Err(Reject::NonFinite);
+        }
+        if inc.dt_s <= 0.0 {
+            return Err(Reject::Dt);
+        }
+        if inc.t_s <= self.state.t_s {
+            return Err(Reject::OutOfOrder);
+        }
+        if inc.dtheta_rad.norm() > self.config.max_rate_rad_s * inc.dt_s
+            || inc.dv_mps.norm() > self.config.max_specific_force_mps2 * inc.dt_s
+        {
+            return Err(Reject::Implausible);
+        }
+        Ok(())
+    }
+
+    /// Previous compensated increment and the interval-ratio scale of the two-sample terms.
+    fn history(&self, dt_s: f64) -> (Vector3<f64>, Vector3<f64>, f64) {
+        match (&self.last, self.history_valid) {
+            (Some(p), true) => {
+                let ratio = dt_s / p.dt_s;
+                let r = self.config.max_dt_ratio;
+                if ratio > r || ratio * r < 1.0 {
+                    return (Vector3::zeros(), Vector3::zeros(), 0.0);
+                }
+                // Linear rate across both intervals (Savage 1998 two-sample, unequal dt).
+                let scale = 2.0 * dt_s * dt_s / (p.dt_s * (dt_s + p.dt_s));
+                (p.dtheta_rad, p.dv_mps, scale)
+            }
+            _ => (Vector3::zeros(), Vector3::zeros(), 0.0),
+        }
+    }
+
+    fn integrate(&mut self, inc: &ImuIncrement) {
+        let dt = inc.dt_s;
+        let dth = &inc.dtheta_rad;
+        let dv = &inc.dv_mps;
+        let (dth_p, dv_p, scale) = self.history(dt);
+        let s = self.state;
+
+        // Body side: two-sample coning, Groves eq. 5.97–5.98 / Savage 1998 vol. I ch. 7.
+        let phi = if self.config.coning {
+            dth + dth_p.cross(dth) * (scale / 12.0)
+        } else {
+            *dth
+        };
+        let c_bb = dcm_from_rotation_vector(&phi);
+
+        // Specific-force velocity increment in b(k−1): rotation compensation + sculling.
+        let mut dv_sf_b = dv + rotation_compensation(dth, dv);
+        if self.config.sculling {
+            // Two-sample sculling, Savage 1998 vol. I ch. 7 / Groves §5.5.
+            dv_sf_b += (dth_p.cross(dv) + dv_p.cross(dth)) * (scale / 12.0);
+        }
+
+        // Midpoint of the interval, extrapolated from the last step (second-order).
+        let half = 0.5 * dt;
+        let lat_mid = s.lat_rad + half * self.geodetic_rate_prev.x;
+        let h_mid = s.h_m + half * self.geodetic_rate_prev.z;
+        let v_pred = s.v_ned_mps + self.accel_ned_prev_mps2 * half;
+        let w_ie = earth_rate_ned(lat_mid);
+        let w_en = transport_rate_ned(lat_mid, h_mid, &v_pred);
+        let zeta = (w_ie + w_en) * dt;
+
+        // Resolve in n(k): mean of C_n(k−1)^n(t) over the interval is I − ½[ζ×] (Groves §5.5).
+        let dv_b_in_n = s.c_bn * dv_sf_b;
+        let dv_sf_n = dv_b_in_n - zeta.cross(&dv_b_in_n) * 0.5;
+        let g = gravity_ned(lat_mid, h_mid);
+        let v_mid = s.v_ned_mps + (dv_sf_n + g * dt) * 0.5;
+        // Groves §5.4 velocity equation: gravity and Coriolis at the midpoint.
+        let dv_n = dv_sf_n + (g - (w_ie * 2.0 + w_en).cross(&v_mid)) * dt;
+        let v_new = s.v_ned_mps + dv_n;
+
+        // Exact separation of body and navigation-frame rotations (Savage 1998 vol. I ch. 7).
+        let c_nn = dcm_from_rotation_vector(&(-zeta));
+        let mut c_bn = c_nn * s.c_bn * c_bb;
+        self.steps_since_orthonormalize += 1;
+        let n = self.config.orthonormalize_every_n;
+        if n > 0 && self.steps_since_orthonormalize >= n {
+            c_bn = orthonormalize(&c_bn);
+            self.steps_since_orthonormalize = 0;
+        }
+
+        // Trapezoidal position, Groves eq. 5.56 at the midpoint latitude/height.
+        let rates = geodetic_rates(lat_mid, h_mid, &((s.v_ned_mps + v_new) * 0.5));
+        let mut lon = s.lon_rad + rates.y * dt;
+        if lon.abs() > std::f64::consts::PI {
+            lon = wrap_pi(lon);
+        }
+        self.state = NavState {
+            t_s: inc.t_s,
+            lat_rad: s.lat_rad + rates.x * dt,
+            lon_rad: lon,
+            h_m: s.h_m + rates.z * dt,
+            v_ned_mps: v_new,
+            c_bn,
+        };
+        self.geodetic_rate_prev = rates;
+        self.accel_ned_prev_mps2 = dv_n / dt;
+    }
+
+    /// Closed-loop feedback (see [`crate::NavCorrection`] for the sign conventions).
+    /// A correction with a non-finite component is ignored and counted.
+    pub fn apply_correction(&mut self, c: &crate::NavCorrection) {
+        if !c.is_finite() {
+            self.stats.rejected_corrections += 1;
+            return;
+        }
+        self.state = self.state.corrected(c);
+        self.gyro_bias_rad_s += c.gyro_bias_delta_rad_s;
+        self.accel_bias_mps2 += c.accel_bias_delta_mps2;
+    }
+
+    /// A plain serde snapshot that restores bit-identical behaviour through [`Strapdown::thaw`].
+    pub fn freeze(&self) -> StrapdownSnapshot {
+        let s = &self.state;
+        StrapdownSnapshot {
+            config: self.config.clone(),
+            t_s: s.t_s,
+            lat_rad: s.lat_rad,
+            lon_rad: s.lon_rad,
+            h_m: s.h_m,
+            v_ned_mps: s.v_ned_mps.into(),
+            c_bn_rows: [
+                [s.c_bn[(0, 0)], s.c_bn[(0, 1)], s.c_bn[(0, 2)]],
+                [s.c_bn[(1, 0)], s.c_bn[(1, 1)], s.c_bn[(1, 2)]],
+                [s.c_bn[(2, 0)], s.c_bn[(2, 1)], s.c_bn[(2, 2)]],
+            ],
+            gyro_bias_rad_s: self.gyro_bias_rad_s.into(),
+            accel_bias_mps2: self.accel_bias_mps2.into(),
+            last_compensated: self.last.map(|i| IncrementSnapshot {
+                t_s: i.t_s,
+                dt_s: i.dt_s,
+                dtheta_rad: i.dtheta_rad.into(),
+                dv_mps: i.dv_mps.into(),
+            }),
+            history_valid: self.history_valid,
+            geodetic_rate_prev: self.geodetic_rate_prev.into(),
+            accel_ned_prev_mps2: self.accel_ned_prev_mps2.into(),
+            steps_since_orthonormalize: self.steps_since_orthonormalize,
+            stats: self.stats,
+        }
+    }
+
+    /// Restores a [`Strapdown::freeze`] snapshot.
+    pub fn thaw(s: &StrapdownSnapshot) -> Self {
+        let r = &s.c_bn_rows;
+        let state = NavState {
+            t_s: s.t_s,
+            lat_rad: s.lat_rad,
+            lon_rad: s.lon_rad,
+            h_m: s.h_m,
+            v_ned_mps: s.v_ned_mps.into(),
+            c_bn: Matrix3::new(
+                r[0][0], r[0][1], r[0][2], r[1][0], r[1][1], r[1][2], r[2][0], r[2][1], r[2][2],
+            ),
+        };
+        Self {
+            config: s.config.clone(),
+            state,
+            gyro_bias_rad_s: s.gyro_bias_rad_s.into(),
+            accel_bias_mps2: s.accel_bias_mps2.into(),
+            last: s.last_compensated.as_ref().map(|i| ImuIncrement {
+                t_s: i.t_s,
+                dt_s: i.dt_s,
+                dtheta_rad: i.dtheta_rad.into(),
+                dv_mps: i.dv_mps.into(),
+            }),
+            history_valid: s.history_valid,
+            geodetic_rate_prev: s.geodetic_rate_prev.into(),
+            accel_ned_prev_mps2: s.accel_ned_prev_mps2.into(),
+            steps_since_orthonormalize: s.steps_since_orthonormalize,
+            stats: s.stats,
+        }
+    }
+}
+
+/// (C̄ − I) Δv with C̄ = ∫₀¹ exp(s[Δθ×]) ds = I + (1−cos a)/a² [Δθ×] + (1 − sin a / a)/a² [Δθ×]²,
+/// a = |Δθ| (Groves §5.5): exact for a constant rate, so its second-order part
+/// (1/6) Δθ × (Δθ × Δv) — a systematic error in a pitching bend otherwise — is kept.
+fn rotation_compensation(dth: &Vector3<f64>, dv: &Vector3<f64>) -> Vector3<f64> {
+    let a2 = dth.norm_squared();
+    // Taylor series to a⁶ below a = 0.1: truncation < 3e-15 relative.
+    let (f1, f2) = if a2 < 1e-2 {
+        (
+            0.5 - a2 * (1.0 / 24.0 - a2 * (1.0 / 720.0 - a2 / 40_320.0)),
+            1.0 / 6.0 - a2 * (1.0 / 120.0 - a2 * (1.0 / 5040.0 - a2 / 362_880.0)),
+        )
+    } else {
+        let a = a2.sqrt();
+        ((1.0 - a.cos()) / a2, (1.0 - a.sin() / a) / a2)
+    };
+    let c1 = dth.cross(dv);
+    c1 * f1 + dth.cross(&c1) * f2
+}
+
+/// An [`ImuIncrement`] in plain serde form.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct IncrementSnapshot {
+    pub t_s: f64,
+    pub dt_s: f64,
+    pub dtheta_rad: [f64; 3],
+    pub dv_mps: [f64; 3],
+}
+
+/// Everything [`Strapdown`] carries between steps, as plain numbers (a checkpoint).
+/// Text formats must round-trip f64 exactly (serde_json needs its `float_roundtrip`
+/// feature; TOML and JSON via ryu print shortest-exact).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StrapdownSnapshot {
+    pub config: StrapdownConfig,
+    pub t_s: f64,
+    pub lat_rad: f64,
+    pub lon_rad: f64,
+    pub h_m: f64,
+    pub v_ned_mps: [f64; 3],
+    /// C_b^n, row-major.
+    pub c_bn_rows: [[f64; 3]; 3],
+    pub gyro_bias_rad_s: [f64; 3],
+    pub accel_bias_mps2: [f64; 3],
+    pub last_compensated: Option<IncrementSnapshot>,
+    pub history_valid: bool,
+    pub geodetic_rate_prev: [f64; 3],
+    pub accel_ned_prev_mps2: [f64; 3],
+    pub steps_since_orthonormalize: u32,
+    pub stats: StepStats,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rotation_compensation_series_and_closed_form_agree() {
+        let dv = Vector3::new(0.01, -0.02, -0.0245);
+        let axis = Vector3::new(0.3, -0.5, 0.8).normalize();
+        // Just below / above the switch at a = 0.1.
+        let below = rotation_compensation(&(axis * (0.1 - 1e-12)), &dv);
+        let above = rotation_compensation(&(axis * (0.1 + 1e-12)), &dv);
+        assert!((below - above).norm() < 1e-16 * 1e3, "{}", (below - above).norm());
+        // Constant rate: C̄ Δv equals the fine quadrature of exp(s[Δθ×]) Δv.
+        let dth = axis * 0.7;
+        let n = 20_000;
+        let mut q = Vector3::zeros();
+        for i in 0..n {
+            let s = (i as f64 + 0.5) / n as f64;
+            q += dcm_from_rotation_vector(&(dth * s)) * dv / n as f64;
+        }
+        let exact = dv + rotation_compensation(&dth, &dv);
+        // Midpoint rule error ≈ a²/(24 n²) |Δv| ≈ 4e-12.
+        assert!((q - exact).norm() < 1e-11, "{}", (q - exact).norm());
+    }
+
+    #[test]
+    fn dt_scale_is_one_for_equal_intervals() {
+        let mut sd = Strapdown::new(
+            NavState {
+                t_s: 0.0,
+                lat_rad: 0.5,
+                lon_rad: 0.0,
+                h_m: 0.0,
+                v_ned_mps: Vector3::zeros(),
+                c_bn: Matrix3::identity(),
+            },
+            StrapdownConfig::default(),
+        );
+        sd.last = Some(ImuIncrement {
+            t_s: 0.0,
+            dt_s: 0.0025,
+            ..Default::default()
+        });
+        sd.history_valid = true;
+        assert_eq!(sd.history(0.0025).2, 1.0);
+        assert!((sd.history(0.005).2 - 2.0 * 0.005 * 0.005 / (0.0025 * 0.0075)).abs() < 1e-15);
+        assert_eq!(sd.history(0.0025 * 4.5).2, 0.0);
+        assert_eq!(sd.history(0.0025 / 4.5).2, 0.0);
+    }
+}
