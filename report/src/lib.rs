@@ -1,0 +1,1 @@
+//! HTML report of a result folder (to be written).
