@@ -1,1 +1,22 @@
-//! TODO
+//! Pipeline-junction detector (PAPER.md "Junction detection").
+//!
+//! Junctions (bends, girth welds, flanges) split the line into straight pipe segments, in
+//! which the filter holds azimuth and pitch. This stage consumes IMU increments (body
+//! FRD), odometer distance and optionally the mechanization's heading/pitch, and emits
+//! [`JunctionEvent`]s plus a watermark saying up to when every sample is final.
+//!
+//! - [`fos`]: fast orthogonal search (Korenberg 1989; the chapter eq. 5–16) as a library.
+//! - [`wavelet`]: the db8 filter bank and soft-threshold denoising (the chapter's baseline).
+//! - [`JunctionDetector`]: online, fixed memory, self-tuning thresholds from a robust
+//!   noise floor; methods `fos_accel`, `wavelet`, `fused` ([`Method`]).
+//! - [`detect_batch`]: the same events from whole arrays.
+
+pub mod config;
+pub mod detector;
+pub mod fos;
+pub mod wavelet;
+
+pub use config::{DetectorConfig, Method};
+pub use detector::{
+    detect_batch, weld_prior, DetectorError, DetectorSnapshot, JunctionDetector, JunctionEvent, JunctionKind,
+};

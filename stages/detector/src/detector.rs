@@ -1,0 +1,911 @@
+//! The online junction detector and its batch twin.
+//!
+//! Consumes IMU increments (body FRD), odometer distance and, optionally, the
+//! mechanization's heading/pitch; emits [`JunctionEvent`]s and a watermark
+//! ([`JunctionDetector::classified_up_to_s`]): every sample at or before it is final,
+//! inside an emitted event, inside the open junction ([`JunctionDetector::open_junction_start_s`])
+//! or straight pipe.
+
+use crate::config::{DetectorConfig, Method};
+use crate::fos::{CandidateSet, FosStop, FosWorkspace};
+use crate::wavelet::Db8Bank;
+use pignav_core::attitude::wrap_pi;
+use pignav_core::earth::OMEGA_IE;
+use pignav_core::imu::ImuIncrement;
+use serde::{Deserialize, Serialize};
+use std::collections::VecDeque;
+use thiserror::Error;
+
+/// Normal-consistent scale of the MAD.
+const MAD_TO_SIGMA: f64 = 1.4826;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum JunctionKind {
+    Bend,
+    Weld,
+    Fitting,
+}
+
+/// One detected junction. Times on the acquisition clock, distances on the odometer.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct JunctionEvent {
+    pub t_start_s: f64,
+    pub t_end_s: f64,
+    pub distance_start_m: f64,
+    pub distance_end_m: f64,
+    /// Peak denoised along-axis specific-force amplitude (m/s²).
+    pub peak_amplitude: f64,
+    /// Peak smoothed turn rate about body y/z, Earth rate removed (rad/s).
+    pub peak_turn_rate_rad_s: f64,
+    /// ∫ turn rate over the junction: the roll-invariant deflection (rad).
+    pub deflection_rad: f64,
+    pub kind: JunctionKind,
+    /// From `push_attitude` (0 if none was given), wrapped to (−π, π].
+    pub heading_change_rad: f64,
+    pub pitch_change_rad: f64,
+}
+
+#[derive(Debug, Error, PartialEq)]
+pub enum DetectorError {
+    #[error("detector config: field '{field}': {message}")]
+    Config { field: &'static str, message: String },
+    #[error("detector input: {stream} sample at t={t_s}: field '{field}': {message}")]
+    Input {
+        stream: &'static str,
+        t_s: f64,
+        field: &'static str,
+        message: String,
+    },
+    #[error("detector: input after finish()")]
+    Finished,
+    #[error("detector snapshot: {0}")]
+    Snapshot(String),
+}
+
+/// Fixed-capacity time series `[t, a, b]` with interpolation.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+struct TimeRing {
+    buf: Vec<[f64; 3]>,
+    head: usize,
+    len: usize,
+}
+
+impl TimeRing {
+    fn new(cap: usize) -> Self {
+        Self {
+            buf: vec![[0.0; 3]; cap.max(2)],
+            head: 0,
+            len: 0,
+        }
+    }
+    fn get(&self, i: usize) -> [f64; 3] {
+        let cap = self.buf.len();
+        self.buf[(self.head + cap - self.len + i) % cap]
+    }
+    fn last(&self) -> Option<[f64; 3]> {
+        (self.len > 0).then(|| self.get(self.len - 1))
+    }
+    fn push(&mut self, v: [f64; 3]) {
+        let cap = self.buf.len();
+        self.buf[self.head] = v;
+        self.head = (self.head + 1) % cap;
+        self.len = (self.len + 1).min(cap);
+    }
+    /// Linear interpolation at t, held at the ends; `wrap_a` interpolates `a` as an angle.
+    fn at(&self, t: f64, wrap_a: bool) -> Option<(f64, f64)> {
+        if self.len == 0 {
+            return None;
+        }
+        let first = self.get(0);
+        let last = self.get(self.len - 1);
+        if t <= first[0] {
+            return Some((first[1], first[2]));
+        }
+        if t >= last[0] {
+            return Some((last[1], last[2]));
+        }
+        let (mut lo, mut hi) = (0, self.len - 1);
+        while hi - lo > 1 {
+            let mid = (lo + hi) / 2;
+            if self.get(mid)[0] <= t {
+                lo = mid;
+            } else {
+                hi = mid;
+            }
+        }
+        let (p, q) = (self.get(lo), self.get(hi));
+        let f = (t - p[0]) / (q[0] - p[0]);
+        let da = if wrap_a { wrap_pi(q[1] - p[1]) } else { q[1] - p[1] };
+        Some((p[1] + f * da, p[2] + f * (q[2] - p[2])))
+    }
+}
+
+/// Robust running location/scale of a statistic: median and MAD over a fixed window.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+struct NoiseFloor {
+    buf: Vec<f64>,
+    head: usize,
+    len: usize,
+    since_update: usize,
+    median: f64,
+    mad: f64,
+    ready: bool,
+}
+
+impl NoiseFloor {
+    fn new(cap: usize) -> Self {
+        Self {
+            buf: vec![0.0; cap.max(1)],
+            head: 0,
+            len: 0,
+            since_update: 0,
+            median: 0.0,
+            mad: 0.0,
+            ready: false,
+        }
+    }
+    fn push(&mut self, v: f64, min_len: usize, update_every: usize, scratch: &mut Vec<f64>) {
+        let cap = self.buf.len();
+        self.buf[self.head] = v;
+        self.head = (self.head + 1) % cap;
+        self.len = (self.len + 1).min(cap);
+        self.since_update += 1;
+        let first = !self.ready && self.len >= min_len;
+        if first || (self.ready && self.since_update >= update_every) {
+            self.refresh(scratch);
+        }
+    }
+    fn refresh(&mut self, scratch: &mut Vec<f64>) {
+        scratch.clear();
+        scratch.extend_from_slice(&self.buf[..self.len]);
+        self.median = median_in_place(scratch);
+        scratch.iter_mut().for_each(|x| *x = (*x - self.median).abs());
+        self.mad = median_in_place(scratch);
+        self.since_update = 0;
+        self.ready = true;
+    }
+    /// median + k·σ̂, σ̂ = 1.4826·MAD.
+    fn upper(&self, k: f64) -> Option<f64> {
+        self.ready.then_some(self.median + k * MAD_TO_SIGMA * self.mad)
+    }
+}
+
+fn median_in_place(v: &mut [f64]) -> f64 {
+    let mid = v.len() / 2;
+    let (_, m, _) = v.select_nth_unstable_by(mid, f64::total_cmp);
+    *m
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+struct OpenJunction {
+    t_start_s: f64,
+    distance_start_m: f64,
+    attitude_start: Option<(f64, f64)>,
+    last_active: u64,
+    t_last_active_s: f64,
+    gyro_seen: bool,
+    run_peak_amp: f64,
+    run_peak_rate: f64,
+    run_deflection: f64,
+    peak_amp: f64,
+    peak_rate: f64,
+    deflection: f64,
+}
+
+/// Everything that changes while running (what freeze/thaw carries).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+struct State {
+    n_pushed: u64,
+    last_t_s: Option<f64>,
+    t_s: Vec<f64>,
+    fx: Vec<f64>,
+    wy: Vec<f64>,
+    wz: Vec<f64>,
+    amp: Vec<f64>,
+    rate: Vec<f64>,
+    acc_ready: u64,
+    gyro_ready: u64,
+    next_class: u64,
+    last_classified_t_s: Option<f64>,
+    acc_floor: NoiseFloor,
+    sigma_floor: NoiseFloor,
+    /// Short-memory twins of the accel floors: they follow a rise in vibration (speed-up
+    /// after a stall or the launch) within `floor_fast_s`.
+    acc_fast: NoiseFloor,
+    sigma_fast: NoiseFloor,
+    gyro_floor: NoiseFloor,
+    gyro_hop_max: f64,
+    open: Option<OpenJunction>,
+    odo: TimeRing,
+    att: TimeRing,
+    last_weld_distance_m: Option<f64>,
+    events: VecDeque<JunctionEvent>,
+    rejected: u64,
+    finished: bool,
+}
+
+/// Serde snapshot of a running detector (checkpoint / resume / replay).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DetectorSnapshot {
+    pub imu_rate_hz: f64,
+    pub config: DetectorConfig,
+    state: State,
+}
+
+/// Window denoiser: what turns a window of along-axis specific force into amplitudes.
+#[derive(Debug, Clone)]
+enum Denoiser {
+    Fos {
+        cands: CandidateSet,
+        ws: Box<FosWorkspace>,
+        stop: FosStop,
+    },
+    Wavelet {
+        bank: Db8Bank,
+        scale: f64,
+    },
+}
+
+/// Derived sizes, all in samples.
+#[derive(Debug, Clone, Copy)]
+struct Sizes {
+    window: usize,
+    hop: usize,
+    gyro_half: usize,
+    gap: usize,
+    ring: usize,
+    floor_len: usize,
+    floor_min: usize,
+    floor_update: usize,
+    floor_fast: usize,
+    latency: usize,
+}
+
+/// The online detector. Construct with [`JunctionDetector::new`], feed samples in time
+/// order (odometer and attitude samples before the IMU samples they precede), drain
+/// events with [`JunctionDetector::pop_event`].
+#[derive(Debug, Clone)]
+pub struct JunctionDetector {
+    config: DetectorConfig,
+    imu_rate_hz: f64,
+    sizes: Sizes,
+    denoiser: Denoiser,
+    y: Vec<f64>,
+    out: Vec<f64>,
+    scratch: Vec<f64>,
+    state: State,
+}
+
+fn cfg_err(field: &'static str, message: impl Into<String>) -> DetectorError {
+    DetectorError::Config {
+        field,
+        message: message.into(),
+    }
+}
+
+fn positive(field: &'static str, v: f64) -> Result<f64, DetectorError> {
+    if v.is_finite() && v > 0.0 {
+        Ok(v)
+    } else {
+        Err(cfg_err(field, format!("must be finite and > 0, got {v}")))
+    }
+}
+
+fn non_negative(field: &'static str, v: f64) -> Result<f64, DetectorError> {
+    if v.is_finite() && v >= 0.0 {
+        Ok(v)
+    } else {
+        Err(cfg_err(field, format!("must be finite and >= 0, got {v}")))
+    }
+}
+
+impl JunctionDetector {
+    pub fn new(config: DetectorConfig, imu_rate_hz: f64) -> Result<Self, DetectorError> {
+        let fs = positive("imu_rate_hz", imu_rate_hz)?;
+        let (sizes, denoiser) = Self::build(&config, fs)?;
+        let c = &config;
+        let state = State {
+            n_pushed: 0,
+            last_t_s: None,
+            t_s: vec![0.0; sizes.ring],
+            fx: vec![0.0; sizes.ring],
+            wy: vec![0.0; sizes.ring],
+            wz: vec![0.0; sizes.ring],
+            amp: vec![0.0; sizes.ring],
+            rate: vec![0.0; sizes.ring],
+            acc_ready: 0,
+            gyro_ready: 0,
+            next_class: 0,
+            last_classified_t_s: None,
+            acc_floor: NoiseFloor::new(sizes.floor_len),
+            sigma_floor: NoiseFloor::new(sizes.floor_len),
+            acc_fast: NoiseFloor::new(sizes.floor_fast),
+            sigma_fast: NoiseFloor::new(sizes.floor_fast),
+            gyro_floor: NoiseFloor::new(sizes.floor_len),
+            gyro_hop_max: 0.0,
+            open: None,
+            odo: TimeRing::new(c.odo_buffer_len),
+            att: TimeRing::new(c.attitude_buffer_len),
+            last_weld_distance_m: None,
+            events: VecDeque::new(),
+            rejected: 0,
+            finished: false,
+        };
+        Ok(Self {
+            y: vec![0.0; sizes.window],
+            out: vec![0.0; sizes.window],
+            scratch: Vec::with_capacity(sizes.floor_len),
+            config,
+            imu_rate_hz: fs,
+            sizes,
+            denoiser,
+            state,
+        })
+    }
+
+    /// Validates the config and precomputes what depends only on window and frequencies.
+    fn build(c: &DetectorConfig, fs: f64) -> Result<(Sizes, Denoiser), DetectorError> {
+        let samples = |s: f64| (s * fs).round() as usize;
+        let hop = samples(positive("hop_s", c.hop_s)?).max(1);
+        let window = match c.method {
+            Method::Wavelet => {
+                let block = 1usize << c.wavelet_levels.min(10);
+                let n = (positive("wavelet_window_s", c.wavelet_window_s)? * fs).ceil() as usize;
+                n.div_ceil(block) * block
+            }
+            _ => samples(positive("window_s", c.window_s)?),
+        };
+        if window < 8 || hop > window {
+            return Err(cfg_err(
+                "window_s",
+                format!("window of {window} samples must be >= 8 and >= the hop ({hop})"),
+            ));
+        }
+        let denoiser = match c.method {
+            Method::Wavelet => {
+                let bank = Db8Bank::new(window, c.wavelet_levels)
+                    .ok_or_else(|| cfg_err("wavelet_levels", format!("{} not usable", c.wavelet_levels)))?;
+                Denoiser::Wavelet {
+                    bank,
+                    scale: non_negative("wavelet_threshold_scale", c.wavelet_threshold_scale)?,
+                }
+            }
+            _ => {
+                let omegas = fos_omegas(c, fs, window)?;
+                let cands = CandidateSet::sinusoids(window, &omegas, true)
+                    .map_err(|e| cfg_err("fos_min_freq_hz", e.to_string()))?;
+                let ws = Box::new(FosWorkspace::new(&cands, c.fos_max_terms));
+                let stop = FosStop {
+                    max_terms: c.fos_max_terms,
+                    mse_ratio: non_negative("fos_mse_ratio", c.fos_mse_ratio)?,
+                    wgn_test: c.fos_wgn_stop,
+                };
+                Denoiser::Fos { cands, ws, stop }
+            }
+        };
+        let gyro_half = samples(non_negative("gyro_smooth_s", c.gyro_smooth_s)?) / 2;
+        let gap = samples(non_negative("merge_gap_s", c.merge_gap_s)?);
+        let hops = |s: f64| ((s * fs) / hop as f64).round().max(1.0) as usize;
+        let floor_len = hops(positive("floor_window_s", c.floor_window_s)?);
+        let floor_min = hops(positive("floor_min_s", c.floor_min_s)?).min(floor_len);
+        let floor_update = hops(positive("floor_update_s", c.floor_update_s)?);
+        let floor_fast = hops(positive("floor_fast_s", c.floor_fast_s)?).min(floor_len);
+        let lead = (window - hop) / 2 + hop - 1;
+        let latency = lead.max(gyro_half) + gap;
+        let max_latency = positive("max_latency_s", c.max_latency_s)?;
+        if latency as f64 / fs > max_latency {
+            return Err(cfg_err(
+                "max_latency_s",
+                format!(
+                    "window/hop/merge gap give a worst-case lag of {:.3} s > {max_latency} s",
+                    latency as f64 / fs
+                ),
+            ));
+        }
+        for (f, v) in [
+            ("accel_k_mad", c.accel_k_mad),
+            ("accel_z_sigma", c.accel_z_sigma),
+            ("gyro_k_mad", c.gyro_k_mad),
+            ("accel_min_threshold_mps2", c.accel_min_threshold_mps2),
+            ("bend_min_rate_rad_s", c.bend_min_rate_rad_s),
+            ("weld_max_duration_s", c.weld_max_duration_s),
+            ("bend_min_angle_rad", c.bend_min_angle_rad),
+            ("min_speed_mps", c.min_speed_mps),
+            ("joint_length_m", c.joint_length_m),
+            ("weld_prior_tolerance_m", c.weld_prior_tolerance_m),
+        ] {
+            non_negative(f, v)?;
+        }
+        positive("speed_window_s", c.speed_window_s)?;
+        positive("weld_prior_in_factor", c.weld_prior_in_factor)?;
+        positive("weld_prior_out_factor", c.weld_prior_out_factor)?;
+        // A power of two, so a ring index is a mask rather than a 64-bit division.
+        let ring = (2 * (window + 2 * gyro_half + gap) + 16).next_power_of_two();
+        Ok((
+            Sizes {
+                window,
+                hop,
+                gyro_half,
+                gap,
+                ring,
+                floor_len,
+                floor_min,
+                floor_update,
+                floor_fast,
+                latency,
+            },
+            denoiser,
+        ))
+    }
+
+    pub fn config(&self) -> &DetectorConfig {
+        &self.config
+    }
+    pub fn imu_rate_hz(&self) -> f64 {
+        self.imu_rate_hz
+    }
+    /// Worst-case lag of the watermark behind the newest IMU sample, once the first
+    /// window has filled (samples).
+    pub fn latency_samples(&self) -> usize {
+        self.sizes.latency
+    }
+    /// [`Self::latency_samples`] at the nominal rate (s); ≤ `config.max_latency_s`.
+    pub fn latency_s(&self) -> f64 {
+        self.sizes.latency as f64 / self.imu_rate_hz
+    }
+    /// Window length actually used (samples).
+    pub fn window_samples(&self) -> usize {
+        self.sizes.window
+    }
+    /// Time up to which every sample is classified; `None` before the first window.
+    pub fn classified_up_to_s(&self) -> Option<f64> {
+        match &self.state.open {
+            Some(o) => Some(o.t_last_active_s),
+            None => self.state.last_classified_t_s,
+        }
+    }
+    /// Start of the junction in progress, if any: samples from it to the watermark are junction.
+    pub fn open_junction_start_s(&self) -> Option<f64> {
+        self.state.open.map(|o| o.t_start_s)
+    }
+    /// Current thresholds (accel m/s², turn rate rad/s), once the noise floor has warmed up.
+    pub fn thresholds(&self) -> (Option<f64>, Option<f64>) {
+        (self.accel_threshold(), self.gyro_threshold())
+    }
+    /// Samples rejected as invalid so far.
+    pub fn rejected_samples(&self) -> u64 {
+        self.state.rejected
+    }
+    pub fn pop_event(&mut self) -> Option<JunctionEvent> {
+        self.state.events.pop_front()
+    }
+    pub fn drain_events(&mut self) -> Vec<JunctionEvent> {
+        self.state.events.drain(..).collect()
+    }
+
+    pub fn push_odometer(&mut self, t_s: f64, distance_m: f64) -> Result<(), DetectorError> {
+        let last = self.state.odo.last().map(|v| v[0]);
+        self.check_time("odometer", t_s, last)?;
+        if !distance_m.is_finite() {
+            return self.reject("odometer", t_s, "distance_m", "not finite");
+        }
+        self.state.odo.push([t_s, distance_m, 0.0]);
+        Ok(())
+    }
+
+    pub fn push_attitude(&mut self, t_s: f64, heading_rad: f64, pitch_rad: f64) -> Result<(), DetectorError> {
+        let last = self.state.att.last().map(|v| v[0]);
+        self.check_time("attitude", t_s, last)?;
+        if !(heading_rad.is_finite() && pitch_rad.is_finite()) {
+            return self.reject("attitude", t_s, "heading_rad/pitch_rad", "not finite");
+        }
+        self.state.att.push([t_s, heading_rad, pitch_rad]);
+        Ok(())
+    }
+
+    pub fn push_imu(&mut self, inc: &ImuIncrement) -> Result<(), DetectorError> {
+        self.check_time("imu", inc.t_s, self.state.last_t_s)?;
+        if !(inc.dt_s.is_finite() && inc.dt_s > 0.0) {
+            return self.reject("imu", inc.t_s, "dt_s", "must be finite and > 0");
+        }
+        let ok = |v: &nalgebra::Vector3<f64>| v.iter().all(|x| x.is_finite());
+        if !ok(&inc.dtheta_rad) || !ok(&inc.dv_mps) {
+            return self.reject("imu", inc.t_s, "dtheta_rad/dv_mps", "not finite");
+        }
+        let s = &mut self.state;
+        let i = s.n_pushed;
+        let k = self.idx(i);
+        let s = &mut self.state;
+        s.t_s[k] = inc.t_s;
+        s.fx[k] = inc.dv_mps.x / inc.dt_s;
+        s.wy[k] = inc.dtheta_rad.y / inc.dt_s;
+        s.wz[k] = inc.dtheta_rad.z / inc.dt_s;
+        s.last_t_s = Some(inc.t_s);
+        s.n_pushed += 1;
+        let n = self.state.n_pushed;
+        let h = self.sizes.gyro_half as u64;
+        if n > h {
+            self.smooth_gyro(n - 1 - h);
+        }
+        let (w, hop) = (self.sizes.window as u64, self.sizes.hop as u64);
+        if n >= w && (n - w).is_multiple_of(hop) {
+            self.run_window(n - w, false);
+        }
+        self.classify();
+        Ok(())
+    }
+
+    /// End of data: classifies the tail with truncated windows and closes any open junction.
+    pub fn finish(&mut self) {
+        if self.state.finished {
+            return;
+        }
+        let n = self.state.n_pushed;
+        for j in self.state.gyro_ready..n {
+            self.smooth_gyro(j);
+        }
+        let w = self.sizes.window as u64;
+        if n >= w {
+            if self.state.acc_ready < n {
+                self.run_window(n - w, true);
+            }
+        } else {
+            self.state.acc_ready = n;
+        }
+        self.classify();
+        if let Some(o) = self.state.open.take() {
+            self.close(o);
+        }
+        self.state.finished = true;
+    }
+
+    pub fn freeze(&self) -> DetectorSnapshot {
+        DetectorSnapshot {
+            imu_rate_hz: self.imu_rate_hz,
+            config: self.config.clone(),
+            state: self.state.clone(),
+        }
+    }
+
+    pub fn thaw(snapshot: DetectorSnapshot) -> Result<Self, DetectorError> {
+        let mut d = Self::new(snapshot.config, snapshot.imu_rate_hz)?;
+        let s = &snapshot.state;
+        let ring = d.sizes.ring;
+        let sizes_ok = [&s.t_s, &s.fx, &s.wy, &s.wz, &s.amp, &s.rate]
+            .iter()
+            .all(|v| v.len() == ring)
+            && s.acc_floor.buf.len() == d.sizes.floor_len
+            && s.acc_fast.buf.len() == d.sizes.floor_fast
+            && s.odo.buf.len() == d.state.odo.buf.len()
+            && s.att.buf.len() == d.state.att.buf.len();
+        if !sizes_ok {
+            return Err(DetectorError::Snapshot(
+                "buffer sizes do not match the config".into(),
+            ));
+        }
+        d.state = snapshot.state;
+        Ok(d)
+    }
+
+    fn check_time(&mut self, stream: &'static str, t_s: f64, last: Option<f64>) -> Result<(), DetectorError> {
+        if self.state.finished {
+            return Err(DetectorError::Finished);
+        }
+        if !t_s.is_finite() {
+            return self.reject(stream, t_s, "t_s", "not finite");
+        }
+        if let Some(l) = last {
+            if t_s <= l {
+                return self.reject(stream, t_s, "t_s", format!("not after the previous {l}"));
+            }
+        }
+        Ok(())
+    }
+
+    fn reject(
+        &mut self,
+        stream: &'static str,
+        t_s: f64,
+        field: &'static str,
+        message: impl Into<String>,
+    ) -> Result<(), DetectorError> {
+        self.state.rejected += 1;
+        Err(DetectorError::Input {
+            stream,
+            t_s,
+            field,
+            message: message.into(),
+        })
+    }
+
+    fn idx(&self, i: u64) -> usize {
+        (i & (self.sizes.ring as u64 - 1)) as usize
+    }
+
+    /// Turn rate of sample j: |centred mean of (ω_y, ω_z)| − Ω_ie, roll-invariant.
+    fn smooth_gyro(&mut self, j: u64) {
+        let h = self.sizes.gyro_half as u64;
+        let lo = j.saturating_sub(h);
+        let hi = (j + h).min(self.state.n_pushed - 1);
+        let (mut sy, mut sz) = (0.0, 0.0);
+        for i in lo..=hi {
+            let k = self.idx(i);
+            sy += self.state.wy[k];
+            sz += self.state.wz[k];
+        }
+        let inv = 1.0 / (hi - lo + 1) as f64;
+        let rate = ((sy * inv).hypot(sz * inv) - OMEGA_IE).max(0.0);
+        let k = self.idx(j);
+        self.state.rate[k] = rate;
+        self.state.gyro_hop_max = self.state.gyro_hop_max.max(rate);
+        self.state.gyro_ready = j + 1;
+    }
+
+    /// Denoises the window starting at sample `s` and assigns amplitudes to its central hop
+    /// (or, for the first window, everything before it too; at the end, the whole tail).
+    fn run_window(&mut self, s: u64, tail: bool) {
+        let (w, hop) = (self.sizes.window, self.sizes.hop);
+        for n in 0..w {
+            self.y[n] = self.state.fx[self.idx(s + n as u64)];
+        }
+        let mean = self.y.iter().sum::<f64>() / w as f64;
+        let sigma = (self.y.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / w as f64).sqrt();
+        let end = if tail {
+            s + w as u64
+        } else {
+            s + ((w - hop) / 2 + hop) as u64
+        };
+        let (lo, hi) = ((self.state.acc_ready - s) as usize, (end - s) as usize);
+        match &mut self.denoiser {
+            Denoiser::Fos { cands, ws, stop } => {
+                // Finite by construction (push_imu rejects non-finite samples).
+                if ws.fit(cands, &self.y, stop).is_ok() {
+                    for n in lo..hi {
+                        self.out[n] = ws.output_at(cands, n, false);
+                    }
+                } else {
+                    self.out.iter_mut().for_each(|v| *v = 0.0);
+                }
+            }
+            Denoiser::Wavelet { bank, scale } => {
+                bank.denoise_details(&self.y, *scale, &mut self.out);
+            }
+        }
+        let mut stat = 0.0f64;
+        for j in self.state.acc_ready..end {
+            let a = self.out[(j - s) as usize].abs();
+            let k = self.idx(j);
+            self.state.amp[k] = a;
+            stat = stat.max(a);
+        }
+        self.state.acc_ready = end;
+        let center_t = self.state.t_s[self.idx(s + (w / 2) as u64)];
+        self.update_floors(stat, sigma, center_t);
+    }
+
+    fn update_floors(&mut self, amp_stat: f64, sigma: f64, t_s: f64) {
+        let (min, every) = (self.sizes.floor_min, self.sizes.floor_update);
+        let moving = self.config.method != Method::Fused
+            || self.speed_at(t_s).is_none_or(|v| v >= self.config.min_speed_mps);
+        let s = &mut self.state;
+        // Fused learns the accel floor only while moving: vibration scales with speed, so
+        // a floor learned in the launcher would arm the detector far too low.
+        if moving {
+            s.acc_floor.push(amp_stat, min, every, &mut self.scratch);
+            s.sigma_floor.push(sigma, min, every, &mut self.scratch);
+            let fast = self.sizes.floor_fast;
+            s.acc_fast.push(amp_stat, fast, 1, &mut self.scratch);
+            s.sigma_fast.push(sigma, fast, 1, &mut self.scratch);
+        }
+        s.gyro_floor.push(s.gyro_hop_max, min, every, &mut self.scratch);
+        s.gyro_hop_max = 0.0;
+    }
+
+    fn accel_threshold(&self) -> Option<f64> {
+        let s = &self.state;
+        let k = self.config.accel_k_mad;
+        let a = s.acc_floor.upper(k)?;
+        let a_fast = s.acc_fast.upper(k).unwrap_or(0.0);
+        let sigma = s.sigma_floor.median.max(s.sigma_fast.median);
+        Some(
+            a.max(a_fast)
+                .max(sigma * self.config.accel_z_sigma)
+                .max(self.config.accel_min_threshold_mps2),
+        )
+    }
+
+    fn gyro_threshold(&self) -> Option<f64> {
+        let g = self.state.gyro_floor.upper(self.config.gyro_k_mad)?;
+        Some(g.max(self.config.bend_min_rate_rad_s))
+    }
+
+    /// Odometer speed over the speed window ending at t (m/s).
+    fn speed_at(&self, t_s: f64) -> Option<f64> {
+        let w = self.config.speed_window_s;
+        let (d1, _) = self.state.odo.at(t_s, false)?;
+        let (d0, _) = self.state.odo.at(t_s - w, false)?;
+        Some((d1 - d0).abs() / w)
+    }
+
+    /// Fused weld prior: welds recur every joint length after the last detected one.
+    fn weld_prior_factor(&self, distance_m: Option<f64>) -> f64 {
+        let c = &self.config;
+        let (Some(d), Some(last)) = (distance_m, self.state.last_weld_distance_m) else {
+            return 1.0;
+        };
+        if c.method != Method::Fused || c.joint_length_m <= 0.0 {
+            return 1.0;
+        }
+        if weld_prior(d - last, c.joint_length_m, c.weld_prior_tolerance_m) {
+            c.weld_prior_in_factor
+        } else {
+            c.weld_prior_out_factor
+        }
+    }
+
+    fn min_prior_factor(&self) -> f64 {
+        if self.config.method == Method::Fused && self.config.joint_length_m > 0.0 {
+            self.config
+                .weld_prior_in_factor
+                .min(self.config.weld_prior_out_factor)
+                .min(1.0)
+        } else {
+            1.0
+        }
+    }
+
+    fn classify(&mut self) {
+        let upto = self.state.acc_ready.min(self.state.gyro_ready);
+        let thr_acc = self.accel_threshold();
+        let thr_gyro = self.gyro_threshold();
+        let dt = 1.0 / self.imu_rate_hz;
+        let fused = self.config.method == Method::Fused;
+        while self.state.next_class < upto {
+            let j = self.state.next_class;
+            let k = self.idx(j);
+            let (t, amp, rate) = (self.state.t_s[k], self.state.amp[k], self.state.rate[k]);
+            // Cheap test first: the odometer look-ups run only for samples that could pass.
+            let mut acc_on = thr_acc.is_some_and(|thr| {
+                amp > thr * self.min_prior_factor() && {
+                    let d = self.state.odo.at(t, false).map(|v| v.0);
+                    amp > thr * self.weld_prior_factor(d)
+                }
+            });
+            if fused && acc_on {
+                acc_on = self.speed_at(t).is_none_or(|v| v >= self.config.min_speed_mps);
+            }
+            let gyro_on = fused && thr_gyro.is_some_and(|thr| rate > thr);
+            if (acc_on || gyro_on) && self.state.open.is_none() {
+                self.open_at(t);
+            }
+            if let Some(o) = self.state.open.as_mut() {
+                o.run_peak_amp = o.run_peak_amp.max(amp);
+                o.run_peak_rate = o.run_peak_rate.max(rate);
+                o.run_deflection += rate * dt;
+                if acc_on || gyro_on {
+                    o.last_active = j;
+                    o.t_last_active_s = t;
+                    o.gyro_seen |= gyro_on;
+                    o.peak_amp = o.run_peak_amp;
+                    o.peak_rate = o.run_peak_rate;
+                    o.deflection = o.run_deflection;
+                } else if j - o.last_active > self.sizes.gap as u64 {
+                    let o = self.state.open.take().expect("open checked above");
+                    self.close(o);
+                }
+            }
+            self.state.last_classified_t_s = Some(t);
+            self.state.next_class += 1;
+        }
+    }
+
+    fn open_at(&mut self, t_s: f64) {
+        let d = self.state.odo.at(t_s, false).map_or(0.0, |v| v.0);
+        self.state.open = Some(OpenJunction {
+            t_start_s: t_s,
+            distance_start_m: d,
+            attitude_start: self.state.att.at(t_s, true),
+            last_active: self.state.next_class,
+            t_last_active_s: t_s,
+            gyro_seen: false,
+            run_peak_amp: 0.0,
+            run_peak_rate: 0.0,
+            run_deflection: 0.0,
+            peak_amp: 0.0,
+            peak_rate: 0.0,
+            deflection: 0.0,
+        });
+    }
+
+    fn close(&mut self, o: OpenJunction) {
+        let c = &self.config;
+        let t_end = o.t_last_active_s;
+        let d_end = self.state.odo.at(t_end, false).map_or(0.0, |v| v.0);
+        let (dh, dp) = match (o.attitude_start, self.state.att.at(t_end, true)) {
+            (Some((h0, p0)), Some((h1, p1))) => (wrap_pi(h1 - h0), p1 - p0),
+            _ => (0.0, 0.0),
+        };
+        let kind = if o.gyro_seen || o.deflection >= c.bend_min_angle_rad {
+            JunctionKind::Bend
+        } else if t_end - o.t_start_s <= c.weld_max_duration_s {
+            JunctionKind::Weld
+        } else {
+            JunctionKind::Fitting
+        };
+        if kind == JunctionKind::Weld {
+            self.state.last_weld_distance_m = Some(0.5 * (o.distance_start_m + d_end));
+        }
+        self.state.events.push_back(JunctionEvent {
+            t_start_s: o.t_start_s,
+            t_end_s: t_end,
+            distance_start_m: o.distance_start_m,
+            distance_end_m: d_end,
+            peak_amplitude: o.peak_amp,
+            peak_turn_rate_rad_s: o.peak_rate,
+            deflection_rad: o.deflection,
+            kind,
+            heading_change_rad: dh,
+            pitch_change_rad: dp,
+        });
+    }
+}
+
+/// Whether `since_last_m` after a weld is within `tol_m` of a whole number (≥ 1) of joints.
+pub fn weld_prior(since_last_m: f64, joint_length_m: f64, tol_m: f64) -> bool {
+    let k = (since_last_m / joint_length_m).round();
+    k >= 1.0 && (since_last_m - k * joint_length_m).abs() <= tol_m
+}
+
+/// Candidate digital frequencies (rad/sample) of the FOS band, below 0.95 Nyquist.
+fn fos_omegas(c: &DetectorConfig, fs: f64, window: usize) -> Result<Vec<f64>, DetectorError> {
+    let f0 = positive("fos_min_freq_hz", c.fos_min_freq_hz)?;
+    let f1 = positive("fos_max_freq_hz", c.fos_max_freq_hz)?;
+    let step = if c.fos_freq_step_hz > 0.0 {
+        c.fos_freq_step_hz
+    } else {
+        fs / window as f64
+    };
+    let nyq = 0.95 * fs / 2.0;
+    let mut out = Vec::new();
+    let mut f = f0;
+    while f <= f1 + 1e-9 && f < nyq {
+        out.push(2.0 * std::f64::consts::PI * f / fs);
+        f += step;
+    }
+    if out.is_empty() {
+        return Err(cfg_err(
+            "fos_min_freq_hz",
+            format!("no candidate frequency in [{f0}, {f1}] Hz below 0.95 Nyquist {nyq} Hz"),
+        ));
+    }
+    Ok(out)
+}
+
+/// Offline path: the same events as feeding [`JunctionDetector`] sample by sample, with
+/// each odometer sample pushed before the first IMU sample that is not earlier than it.
+pub fn detect_batch(
+    config: &DetectorConfig,
+    imu_rate_hz: f64,
+    imu: &[ImuIncrement],
+    odo: &[(f64, f64)],
+) -> Result<Vec<JunctionEvent>, DetectorError> {
+    let mut d = JunctionDetector::new(config.clone(), imu_rate_hz)?;
+    let mut events = Vec::new();
+    let mut o = 0;
+    for inc in imu {
+        while o < odo.len() && odo[o].0 <= inc.t_s {
+            // A rejected sample is counted and skipped, as online.
+            let _ = d.push_odometer(odo[o].0, odo[o].1);
+            o += 1;
+        }
+        let _ = d.push_imu(inc);
+        events.extend(d.drain_events());
+    }
+    for &(t, dist) in &odo[o..] {
+        let _ = d.push_odometer(t, dist);
+    }
+    d.finish();
+    events.extend(d.drain_events());
+    Ok(events)
+}
