@@ -1,0 +1,639 @@
+//! The stage loop: identical in threads and processes mode, so a run's output depends
+//! only on the stage algorithms and the message order, never on timing.
+//!
+//! # Determinism rule
+//!
+//! Every message carries `(epoch, origin_t_s)`; each stream is non-decreasing in that key.
+//!
+//! * **Forward inputs** are merged: the loop waits until *every* forward input that has
+//!   not ended holds a message (data or watermark), then hands the logic the one with the
+//!   smallest key `(epoch, origin_t_s, input index, seq)`. Because no input can later
+//!   deliver anything smaller, the order is a function of the data alone. Watermarks
+//!   ([`crate::messages::FLAG_WATERMARK`]) only advance the merge; the logic never sees them. Sparse
+//!   streams must therefore send a watermark at least once per epoch.
+//! * **Feedback inputs** (`feedback_delay_epochs = D`): a feedback message of epoch k is
+//!   applied right before the first forward message of epoch ≥ k + D. Before handling a
+//!   forward message of epoch e ≥ D the loop *blocks* until the feedback stream has
+//!   reached epoch e − D, so the stage never runs more than D epochs ahead of the last
+//!   correction it has (a zero correction — or a watermark — is a valid decision). Feedback
+//!   epochs must strictly increase. Messages of epochs < D need no feedback.
+//! * **End**: an input ends with an end-of-stream marker ([`crate::messages::FLAG_EOS`]). When every forward
+//!   input ended, the logic's `on_end` runs, EOS goes out on every output, and remaining
+//!   feedback is drained to its EOS (counted as `unapplied_feedback`), so the producer of
+//!   the feedback never blocks on a gone consumer.
+//!
+//! A stage without inputs is a source: `produce` is called until it returns false.
+
+use crate::latency::StageLatency;
+use crate::messages::{mono_now_ns, Message, FLAG_EOS};
+use crate::spec::StageSpec;
+use crate::transport::{Publisher, StopFlag, Subscriber, TransportError};
+use std::cmp::Ordering;
+use std::time::Duration;
+
+/// Logic of one stage: plain Rust, no IPC.
+pub trait StageLogic {
+    /// One data message from input `input` (topology order), in the deterministic order.
+    fn on_message(&mut self, input: usize, msg: &Message, out: &mut Outputs<'_>) -> anyhow::Result<()>;
+    /// Every forward input ended; emit what is left. EOS is sent by the loop afterwards.
+    fn on_end(&mut self, _out: &mut Outputs<'_>) -> anyhow::Result<()> {
+        Ok(())
+    }
+    /// Sources only (no inputs): emit the next messages; `Ok(false)` when exhausted.
+    fn produce(&mut self, _out: &mut Outputs<'_>) -> anyhow::Result<bool> {
+        Ok(false)
+    }
+}
+
+/// Outputs of a stage as the logic sees them.
+pub struct Outputs<'a> {
+    ports: Vec<Box<dyn Publisher<Message> + 'a>>,
+    names: Vec<String>,
+    next_seq: Vec<u64>,
+    latency: StageLatency,
+    record_age_on_send: bool,
+    arrival_ns: u64,
+}
+
+impl Outputs<'_> {
+    /// Publishes on output `port`; the loop assigns `header.seq`. Blocks while a
+    /// consumer's queue is full.
+    pub fn send(&mut self, port: usize, msg: impl Into<Message>) -> anyhow::Result<()> {
+        let mut m: Message = msg.into();
+        let n = self.ports.len();
+        let p = self
+            .ports
+            .get_mut(port)
+            .ok_or_else(|| anyhow::anyhow!("output index {port} out of range (stage has {n})"))?;
+        let h = m.header_mut();
+        h.seq = self.next_seq[port];
+        h.flags &= !FLAG_EOS;
+        self.next_seq[port] += 1;
+        let ingest = h.ingest_mono_ns;
+        p.publish(&m)?;
+        if self.record_age_on_send && ingest != 0 {
+            self.latency.record_age(mono_now_ns().saturating_sub(ingest));
+        }
+        Ok(())
+    }
+    /// Sources: the sample just became available (call after a replay-pacing sleep or a
+    /// blocking read), so the service time excludes the wait.
+    pub fn mark_arrival(&mut self) {
+        self.arrival_ns = mono_now_ns();
+    }
+    /// Index of the output called `name`.
+    pub fn port(&self, name: &str) -> Option<usize> {
+        self.names.iter().position(|n| n == name)
+    }
+    pub fn len(&self) -> usize {
+        self.ports.len()
+    }
+    pub fn is_empty(&self) -> bool {
+        self.ports.is_empty()
+    }
+}
+
+/// One input as the loop holds it.
+pub struct Input<'a> {
+    pub name: String,
+    pub sub: Box<dyn Subscriber<Message> + 'a>,
+    /// `Some(D)` for a feedback input.
+    pub feedback_delay_epochs: Option<u64>,
+}
+
+/// Counters of one finished stage.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct StageReport {
+    pub stage: String,
+    /// Data messages handed to the logic, per input.
+    pub handled: Vec<u64>,
+    /// Messages missing at the receiver (sequence gaps), per input.
+    pub gaps: Vec<u64>,
+    /// Times a producer's sequence numbering restarted (a restarted stage), per input.
+    pub resets: Vec<u64>,
+    /// Deliveries that did not reach a declared consumer, per output.
+    pub lost: Vec<u64>,
+    /// Messages published per output (EOS included).
+    pub sent: Vec<u64>,
+    /// Feedback messages that arrived after the last forward epoch.
+    pub unapplied_feedback: u64,
+}
+
+impl StageReport {
+    pub fn total_loss(&self) -> u64 {
+        self.gaps.iter().sum::<u64>() + self.lost.iter().sum::<u64>() + self.resets.iter().sum::<u64>()
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum StageError {
+    #[error("{0}")]
+    Transport(#[from] TransportError),
+    #[error("stage '{stage}': {source:#}")]
+    Logic { stage: String, source: anyhow::Error },
+    #[error("stage '{stage}': input '{input}': {message}")]
+    Contract {
+        stage: String,
+        input: String,
+        message: String,
+    },
+}
+
+impl StageError {
+    pub fn is_shutdown(&self) -> bool {
+        matches!(self, StageError::Transport(TransportError::Shutdown))
+            || matches!(self, StageError::Logic { source, .. } if matches!(source.downcast_ref::<TransportError>(), Some(TransportError::Shutdown)))
+    }
+}
+
+/// Loop settings.
+#[derive(Debug, Clone)]
+pub struct LoopConfig {
+    /// Wake-up period while waiting (for stop checks and re-announcing readiness).
+    pub idle_tick: Duration,
+    pub stop: StopFlag,
+}
+impl Default for LoopConfig {
+    fn default() -> Self {
+        LoopConfig {
+            idle_tick: Duration::from_millis(100),
+            stop: StopFlag::new(),
+        }
+    }
+}
+
+struct InState<'a> {
+    input: Input<'a>,
+    head: Option<Message>,
+    ended: bool,
+    next_seq: u64,
+    gaps: u64,
+    resets: u64,
+    handled: u64,
+    /// Last (epoch, origin_t_s) seen, for the ordering contract.
+    last_key: Option<(u64, f64)>,
+}
+
+fn key_cmp(a: &Message, ia: usize, b: &Message, ib: usize) -> Ordering {
+    let (ha, hb) = (a.header(), b.header());
+    ha.epoch
+        .cmp(&hb.epoch)
+        .then(ha.origin_t_s.total_cmp(&hb.origin_t_s))
+        .then(ia.cmp(&ib))
+        .then(ha.seq.cmp(&hb.seq))
+}
+
+struct Loop<'a, 'l> {
+    stage: String,
+    ins: Vec<InState<'a>>,
+    cfg: &'l LoopConfig,
+}
+
+impl<'a> Loop<'a, '_> {
+    fn contract(&self, i: usize, message: String) -> StageError {
+        StageError::Contract {
+            stage: self.stage.clone(),
+            input: self.ins[i].input.name.clone(),
+            message,
+        }
+    }
+
+    /// Waits (sleeping) for the next message of input `i` into its head slot, or its EOS.
+    fn fetch(&mut self, i: usize) -> Result<(), StageError> {
+        loop {
+            if self.cfg.stop.is_stopped() {
+                return Err(TransportError::Shutdown.into());
+            }
+            let tick = self.cfg.idle_tick;
+            match self.ins[i].input.sub.recv_timeout(tick)? {
+                Some(m) => return self.accept(i, m),
+                None => {
+                    for s in self.ins.iter_mut() {
+                        s.input.sub.on_idle();
+                    }
+                }
+            }
+        }
+    }
+
+    fn accept(&mut self, i: usize, m: Message) -> Result<(), StageError> {
+        let h = *m.header();
+        let st = &mut self.ins[i];
+        if h.seq > st.next_seq {
+            st.gaps += h.seq - st.next_seq;
+        } else if h.seq < st.next_seq {
+            // the producer was restarted (its numbering starts again): an unknown loss
+            st.resets += 1;
+            st.last_key = None;
+        }
+        st.next_seq = h.seq + 1;
+        if h.is_eos() {
+            st.ended = true;
+            return Ok(());
+        }
+        let key = (h.epoch, h.origin_t_s);
+        if let Some(last) = st.last_key {
+            let feedback = st.input.feedback_delay_epochs.is_some();
+            if feedback && key.0 <= last.0 {
+                return Err(self.contract(
+                    i,
+                    format!(
+                        "feedback epoch {} after {} (must strictly increase)",
+                        key.0, last.0
+                    ),
+                ));
+            }
+            if key.0 < last.0 || (key.0 == last.0 && key.1.total_cmp(&last.1) == Ordering::Less) {
+                return Err(self.contract(
+                    i,
+                    format!(
+                        "message (epoch {}, t {}) after (epoch {}, t {}): stream must not go back",
+                        key.0, key.1, last.0, last.1
+                    ),
+                ));
+            }
+        }
+        st.last_key = Some(key);
+        st.head = Some(m);
+        Ok(())
+    }
+
+    fn forward_min(&self) -> Option<usize> {
+        let mut best: Option<usize> = None;
+        for (i, s) in self.ins.iter().enumerate() {
+            if s.input.feedback_delay_epochs.is_some() {
+                continue;
+            }
+            if let Some(m) = &s.head {
+                best = match best {
+                    Some(b)
+                        if key_cmp(self.ins[b].head.as_ref().unwrap_or(m), b, m, i) != Ordering::Greater =>
+                    {
+                        Some(b)
+                    }
+                    _ => Some(i),
+                };
+            }
+        }
+        best
+    }
+}
+
+/// Runs one stage to completion. `inputs` and `outputs` are in topology order.
+pub fn run_stage<'a>(
+    spec: &StageSpec,
+    logic: &mut dyn StageLogic,
+    inputs: Vec<Box<dyn Subscriber<Message> + 'a>>,
+    outputs: Vec<Box<dyn Publisher<Message> + 'a>>,
+    latency: &mut StageLatency,
+    cfg: &LoopConfig,
+) -> Result<StageReport, StageError> {
+    let spec_name = spec.name.as_str();
+    if inputs.len() != spec.inputs.len() || outputs.len() != spec.outputs.len() {
+        return Err(StageError::Contract {
+            stage: spec.name.clone(),
+            input: String::new(),
+            message: format!(
+                "{} inputs / {} outputs given, topology declares {} / {}",
+                inputs.len(),
+                outputs.len(),
+                spec.inputs.len(),
+                spec.outputs.len()
+            ),
+        });
+    }
+    let output_names: Vec<String> = spec.outputs.iter().map(|o| o.name.clone()).collect();
+    let inputs: Vec<Input<'a>> = inputs
+        .into_iter()
+        .zip(&spec.inputs)
+        .map(|(sub, i)| Input {
+            name: format!("{}.{}", i.from_stage, i.from_output),
+            sub,
+            feedback_delay_epochs: i.feedback_delay_epochs,
+        })
+        .collect();
+    let n_out = outputs.len();
+    let is_source = inputs.is_empty();
+    let mut lp = Loop {
+        stage: spec_name.to_string(),
+        ins: inputs
+            .into_iter()
+            .map(|input| InState {
+                input,
+                head: None,
+                ended: false,
+                next_seq: 0,
+                gaps: 0,
+                resets: 0,
+                handled: 0,
+                last_key: None,
+            })
+            .collect(),
+        cfg,
+    };
+    let mut out = Outputs {
+        ports: outputs,
+        names: output_names,
+        next_seq: vec![0; n_out],
+        latency: std::mem::replace(latency, StageLatency::new(spec_name)),
+        record_age_on_send: is_source,
+        arrival_ns: 0,
+    };
+    let logic_err = |e: anyhow::Error| StageError::Logic {
+        stage: spec_name.to_string(),
+        source: e,
+    };
+    let mut unapplied = 0;
+    if is_source {
+        loop {
+            if cfg.stop.is_stopped() {
+                return Err(TransportError::Shutdown.into());
+            }
+            out.arrival_ns = mono_now_ns();
+            let more = logic.produce(&mut out).map_err(logic_err)?;
+            let t0 = out.arrival_ns;
+            out.latency.record_service(mono_now_ns().saturating_sub(t0));
+            if !more {
+                break;
+            }
+        }
+    } else {
+        loop {
+            for i in 0..lp.ins.len() {
+                if lp.ins[i].input.feedback_delay_epochs.is_none() {
+                    while !lp.ins[i].ended && lp.ins[i].head.is_none() {
+                        lp.fetch(i)?;
+                    }
+                }
+            }
+            let Some(b) = lp.forward_min() else { break };
+            let epoch = lp.ins[b].head.as_ref().map(|m| m.header().epoch).unwrap_or(0);
+            gate_feedback(&mut lp, epoch, logic, &mut out).map_err(|e| match e {
+                GateError::Stage(s) => s,
+                GateError::Logic(e) => logic_err(e),
+            })?;
+            let Some(m) = lp.ins[b].head.take() else { break };
+            if !m.header().is_watermark() {
+                deliver(&mut lp, b, &m, logic, &mut out).map_err(logic_err)?;
+            }
+        }
+        logic.on_end(&mut out).map_err(logic_err)?;
+    }
+    for p in 0..n_out {
+        let mut eos = Message::marker(spec.outputs[p].ty, Default::default());
+        eos.header_mut().seq = out.next_seq[p];
+        eos.header_mut().flags = FLAG_EOS;
+        out.next_seq[p] += 1;
+        out.ports[p].publish(&eos)?;
+    }
+    // Drain feedback to its EOS so its producer never blocks on a gone consumer.
+    for i in 0..lp.ins.len() {
+        if lp.ins[i].input.feedback_delay_epochs.is_some() {
+            loop {
+                if lp.ins[i].head.take().is_some_and(|m| !m.header().is_watermark()) {
+                    unapplied += 1;
+                }
+                if lp.ins[i].ended {
+                    break;
+                }
+                lp.fetch(i)?;
+            }
+        }
+    }
+    let lost = out.ports.iter().map(|p| p.lost()).collect();
+    *latency = std::mem::replace(&mut out.latency, StageLatency::new(spec_name));
+    Ok(StageReport {
+        stage: spec_name.to_string(),
+        handled: lp.ins.iter().map(|s| s.handled).collect(),
+        gaps: lp.ins.iter().map(|s| s.gaps).collect(),
+        resets: lp.ins.iter().map(|s| s.resets).collect(),
+        lost,
+        sent: out.next_seq.clone(),
+        unapplied_feedback: unapplied,
+    })
+}
+
+enum GateError {
+    Stage(StageError),
+    Logic(anyhow::Error),
+}
+impl From<StageError> for GateError {
+    fn from(e: StageError) -> Self {
+        GateError::Stage(e)
+    }
+}
+
+/// Applies every feedback message due at or before `epoch`, blocking until each
+/// feedback stream reached `epoch − D`.
+fn gate_feedback(
+    lp: &mut Loop<'_, '_>,
+    epoch: u64,
+    logic: &mut dyn StageLogic,
+    out: &mut Outputs<'_>,
+) -> Result<(), GateError> {
+    for j in 0..lp.ins.len() {
+        let Some(d) = lp.ins[j].input.feedback_delay_epochs else {
+            continue;
+        };
+        loop {
+            while let Some(h) = lp.ins[j].head.as_ref().map(|m| *m.header()) {
+                if h.epoch + d > epoch {
+                    break;
+                }
+                let m = lp.ins[j]
+                    .head
+                    .take()
+                    .unwrap_or_else(|| Message::marker(crate::messages::MsgType::Watermark, h));
+                if !h.is_watermark() {
+                    deliver(lp, j, &m, logic, out).map_err(GateError::Logic)?;
+                }
+            }
+            let reached = lp.ins[j].last_key.map(|k| k.0 + d >= epoch).unwrap_or(false);
+            if epoch < d || reached || lp.ins[j].ended || lp.ins[j].head.is_some() {
+                break;
+            }
+            lp.fetch(j)?;
+        }
+    }
+    Ok(())
+}
+
+fn deliver(
+    lp: &mut Loop<'_, '_>,
+    i: usize,
+    m: &Message,
+    logic: &mut dyn StageLogic,
+    out: &mut Outputs<'_>,
+) -> anyhow::Result<()> {
+    let t0 = mono_now_ns();
+    logic.on_message(i, m, out)?;
+    let t1 = mono_now_ns();
+    out.latency.record_service(t1.saturating_sub(t0));
+    let ingest = m.header().ingest_mono_ns;
+    if ingest != 0 {
+        out.latency.record_age(t1.saturating_sub(ingest));
+    }
+    lp.ins[i].handled += 1;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::messages::{CorrectionWire, Header, Watermark, FLAG_WATERMARK};
+    use crate::spec::Topology;
+    use crate::transport::chan::ChanSubscriber;
+    use crossbeam_channel::{bounded, Sender};
+
+    const TOPO: &str = r#"
+[[stage]]
+name = "a"
+outputs = [{ name = "x", type = "watermark" }, { name = "fb", type = "correction" }]
+[[stage]]
+name = "m"
+inputs = [{ from = "a.x" }, { from = "b.y" }, { from = "a.fb", feedback_delay_epochs = 2 }]
+[[stage]]
+name = "b"
+outputs = [{ name = "y", type = "watermark" }]
+"#;
+
+    #[derive(Default)]
+    struct Rec(Vec<(usize, u64, u64)>);
+    impl StageLogic for Rec {
+        fn on_message(&mut self, input: usize, msg: &Message, _: &mut Outputs<'_>) -> anyhow::Result<()> {
+            self.0
+                .push((input, msg.header().epoch, msg.header().origin_t_s as u64));
+            Ok(())
+        }
+    }
+
+    fn wm(seq: u64, epoch: u64, t: f64, flags: u32) -> Message {
+        let mut h = Header::new(epoch, t, 0);
+        h.seq = seq;
+        h.flags = flags;
+        Message::Watermark(Watermark { header: h })
+    }
+    fn fb(seq: u64, epoch: u64, flags: u32) -> Message {
+        let mut h = Header::new(epoch, 0.0, 0);
+        h.seq = seq;
+        h.flags = flags;
+        Message::Correction(CorrectionWire {
+            header: h,
+            ..Default::default()
+        })
+    }
+    fn feed(tx: &Sender<Message>, msgs: Vec<Message>) {
+        for m in msgs {
+            tx.send(m).unwrap();
+        }
+    }
+
+    type RunResult = (Vec<(usize, u64, u64)>, Result<StageReport, StageError>);
+
+    /// Runs stage `m`; the feedback arrives from another thread after `fb_delay`.
+    fn run_m(x: Vec<Message>, y: Vec<Message>, f: Vec<Message>, fb_delay: Duration) -> RunResult {
+        let topo = Topology::parse(TOPO, "t.toml").unwrap();
+        let spec = topo.stage("m").unwrap().clone();
+        let stop = StopFlag::new();
+        let (txs, rxs): (Vec<_>, Vec<_>) = (0..3).map(|_| bounded::<Message>(64)).unzip();
+        feed(&txs[0], x);
+        feed(&txs[1], y);
+        let ftx = txs[2].clone();
+        let h = std::thread::spawn(move || {
+            std::thread::sleep(fb_delay);
+            feed(&ftx, f);
+        });
+        let subs: Vec<Box<dyn Subscriber<Message>>> = rxs
+            .into_iter()
+            .enumerate()
+            .map(|(i, rx)| {
+                Box::new(ChanSubscriber::new(format!("in{i}"), rx, stop.clone()))
+                    as Box<dyn Subscriber<Message>>
+            })
+            .collect();
+        let mut rec = Rec::default();
+        let mut lat = StageLatency::new("m");
+        let cfg = LoopConfig {
+            idle_tick: Duration::from_millis(10),
+            stop,
+        };
+        let r = run_stage(&spec, &mut rec, subs, vec![], &mut lat, &cfg);
+        h.join().unwrap();
+        (rec.0, r)
+    }
+
+    #[test]
+    fn merge_order_is_epoch_time_input_and_feedback_k_applies_before_k_plus_d() {
+        let x = vec![
+            wm(0, 0, 0.0, 0),
+            wm(1, 1, 1.0, 0),
+            wm(2, 3, 3.0, 0),
+            wm(3, 0, 0.0, FLAG_EOS),
+        ];
+        // input 1: a watermark at epoch 0 (never delivered), data at 1 (t earlier), 2, EOS
+        let y = vec![
+            wm(0, 0, 0.0, FLAG_WATERMARK),
+            wm(1, 1, 0.5, 0),
+            wm(2, 2, 2.0, 0),
+            wm(3, 0, 0.0, FLAG_EOS),
+        ];
+        let f = vec![
+            fb(0, 0, 0),
+            fb(1, 1, 0),
+            fb(2, 2, FLAG_WATERMARK),
+            fb(3, 3, 0),
+            fb(4, 0, FLAG_EOS),
+        ];
+        let (order, r) = run_m(x, y, f, Duration::from_millis(60));
+        let rep = r.unwrap();
+        assert_eq!(
+            order,
+            vec![
+                (0, 0, 0),
+                (1, 1, 0),
+                (0, 1, 1),
+                (2, 0, 0),
+                (1, 2, 2),
+                (2, 1, 0),
+                (0, 3, 3)
+            ],
+            "fwd epochs 0,1 need no feedback; fb0 before epoch 2, fb1 before epoch 3"
+        );
+        assert_eq!(rep.handled, vec![3, 2, 2]);
+        assert_eq!(
+            rep.unapplied_feedback, 1,
+            "fb epoch 3 would apply at 5 > last epoch"
+        );
+        assert_eq!(rep.total_loss(), 0);
+    }
+
+    #[test]
+    fn stream_going_back_is_a_contract_error_naming_stage_and_input() {
+        let x = vec![wm(0, 2, 2.0, 0), wm(1, 1, 1.0, 0)];
+        let y = vec![wm(0, 9, 9.0, 0)];
+        let (_, r) = run_m(x, y, vec![fb(0, 0, 0), fb(1, 1, 0)], Duration::ZERO);
+        let e = r.unwrap_err().to_string();
+        assert_eq!(
+            e,
+            "stage 'm': input 'a.x': message (epoch 1, t 1) after (epoch 2, t 2): stream must not go back"
+        );
+    }
+
+    #[test]
+    fn sequence_gaps_and_producer_restarts_are_counted() {
+        let x = vec![
+            wm(0, 0, 0.0, 0),
+            wm(3, 1, 1.0, 0),
+            wm(0, 2, 2.0, 0),
+            wm(1, 0, 0.0, FLAG_EOS),
+        ];
+        let y = vec![wm(0, 0, 0.0, FLAG_EOS)];
+        let f = vec![fb(0, 0, FLAG_EOS)];
+        let (order, r) = run_m(x, y, f, Duration::ZERO);
+        let rep = r.unwrap();
+        assert_eq!(order.len(), 3);
+        assert_eq!(rep.gaps, vec![2, 0, 0]);
+        assert_eq!(rep.resets, vec![1, 0, 0]);
+        assert_eq!(rep.total_loss(), 3);
+    }
+}
