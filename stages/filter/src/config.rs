@@ -1,0 +1,151 @@
+//! Filter settings (a `[filter]` table of pignav.toml). Sensor noise comes from run.toml;
+//! these are the modelling choices the run folder does not give.
+
+use nalgebra::Vector3;
+use serde::{Deserialize, Serialize};
+
+/// Which junction-hold model to use inside straight pipe segments.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum JunctionModel {
+    /// Chapter eq. 17–20: the hold value is the SINS pitch/heading at the segment start,
+    /// treated as exact (its error at that instant is frozen in).
+    Chapter,
+    /// Stochastic cloning: the start-of-segment pitch/heading error is a state, so the
+    /// hold keeps the uncertainty it had at the segment start and is refined by it.
+    #[default]
+    Clone,
+    /// No junction holds (ablation).
+    None,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct FilterConfig {
+    /// Output / smoothing epoch (s): updates, feedback and records happen at epochs.
+    pub epoch_s: f64,
+    /// IMU samples per covariance propagation (the transition is accumulated in between).
+    pub propagate_every: usize,
+    /// χ² gate probability for innovations (per update group).
+    pub gate_probability: f64,
+    // --- launcher ---
+    /// 1σ of the surveyed launcher position (m), per axis.
+    pub start_position_std_m: f64,
+    /// 1σ of the receiver position (m), per axis.
+    pub end_position_std_m: f64,
+    /// Initial 1σ of roll and pitch after levelling (deg).
+    pub initial_tilt_std_deg: f64,
+    /// Initial 1σ of velocity (m/s).
+    pub initial_velocity_std_mps: f64,
+    /// Multiplier on the run.toml bias instability for the initial bias 1σ (turn-on bias).
+    pub initial_bias_factor: f64,
+    /// Zero-velocity update 1σ (m/s) while static.
+    pub zupt_std_mps: f64,
+    /// Extra 1σ (rad/s) on the zero-angular-rate update (vibration, Earth-rate model).
+    pub zaru_extra_std_rad_s: f64,
+    // --- odometer / NHC ---
+    /// Odometer speed update interval (s); a multiple of `epoch_s` works best.
+    pub odometer_interval_s: f64,
+    /// Lever arm (body FRD, m) of each wheel's contact point from the IMU.
+    pub wheel_lever_arms_m: Vec<[f64; 3]>,
+    /// Extra 1σ of the wheel speed (m/s): mounting, wheel bounce.
+    pub odometer_extra_std_mps: f64,
+    /// Random walk of each wheel's scale factor (1/√s).
+    pub odometer_scale_rw_per_sqrt_s: f64,
+    /// A wheel whose speed differs from the median of the others and the INS by more
+    /// than this (m/s) plus `slip_threshold_rel` × speed is excluded (slip).
+    pub slip_threshold_mps: f64,
+    pub slip_threshold_rel: f64,
+    /// Non-holonomic constraint 1σ on lateral and vertical body velocity (m/s).
+    pub nhc_std_mps: f64,
+    /// Lever arm (body FRD, m) of the point whose lateral/vertical velocity is zero.
+    pub nhc_lever_arm_m: [f64; 3],
+    /// Zero-velocity/zero-rate updates whenever every wheel stood still over the epoch
+    /// (a stalled PIG), not only in the launcher.
+    pub standstill_zupt: bool,
+    /// A wheel "stands still" when it moved less than this speed × epoch (m/s).
+    pub standstill_speed_mps: f64,
+    // --- AGMs ---
+    /// Extra 1σ (m) added to run.toml [agm] position_std (marker timing, pass geometry).
+    pub agm_extra_std_m: f64,
+    // --- junction holds ---
+    pub junction_model: JunctionModel,
+    /// 1σ of the pitch/heading hold (deg): PIG wobble inside a straight pipe.
+    pub hold_std_deg: f64,
+    /// Seconds after a junction ends before holds resume, and before one starts when they stop.
+    pub hold_margin_s: f64,
+    /// Initial 1σ (deg) parked on unused clone states.
+    pub clone_park_std_deg: f64,
+}
+
+impl Default for FilterConfig {
+    fn default() -> Self {
+        Self {
+            epoch_s: 0.1,
+            propagate_every: 10,
+            gate_probability: 0.9999,
+            start_position_std_m: 0.05,
+            end_position_std_m: 0.05,
+            initial_tilt_std_deg: 1.0,
+            initial_velocity_std_mps: 0.01,
+            initial_bias_factor: 1.0,
+            zupt_std_mps: 0.005,
+            zaru_extra_std_rad_s: 1e-5,
+            odometer_interval_s: 0.5,
+            wheel_lever_arms_m: Vec::new(),
+            odometer_extra_std_mps: 0.005,
+            odometer_scale_rw_per_sqrt_s: 1e-6,
+            slip_threshold_mps: 0.05,
+            slip_threshold_rel: 0.05,
+            nhc_std_mps: 0.02,
+            nhc_lever_arm_m: [0.0; 3],
+            standstill_zupt: true,
+            standstill_speed_mps: 0.002,
+            agm_extra_std_m: 0.0,
+            junction_model: JunctionModel::Clone,
+            hold_std_deg: 0.05,
+            hold_margin_s: 0.3,
+            clone_park_std_deg: 10.0,
+        }
+    }
+}
+
+impl FilterConfig {
+    /// Lever arm of wheel `i` (zero when not configured).
+    pub fn wheel_lever_arm(&self, i: usize) -> Vector3<f64> {
+        self.wheel_lever_arms_m
+            .get(i)
+            .map(|a| Vector3::new(a[0], a[1], a[2]))
+            .unwrap_or_else(Vector3::zeros)
+    }
+
+    /// Checks values that would make the filter meaningless; names the field.
+    pub fn validate(&self) -> Result<(), crate::FilterError> {
+        let bad = |field: &str, msg: &str| Err(crate::FilterError::Config(format!("filter.{field}: {msg}")));
+        let positive = [
+            ("epoch_s", self.epoch_s),
+            ("start_position_std_m", self.start_position_std_m),
+            ("end_position_std_m", self.end_position_std_m),
+            ("initial_tilt_std_deg", self.initial_tilt_std_deg),
+            ("initial_velocity_std_mps", self.initial_velocity_std_mps),
+            ("initial_bias_factor", self.initial_bias_factor),
+            ("zupt_std_mps", self.zupt_std_mps),
+            ("odometer_interval_s", self.odometer_interval_s),
+            ("nhc_std_mps", self.nhc_std_mps),
+            ("hold_std_deg", self.hold_std_deg),
+            ("clone_park_std_deg", self.clone_park_std_deg),
+        ];
+        for (name, v) in positive {
+            if !(v.is_finite() && v > 0.0) {
+                return bad(name, &format!("must be positive, got {v}"));
+            }
+        }
+        if self.propagate_every == 0 {
+            return bad("propagate_every", "must be at least 1");
+        }
+        if !(self.gate_probability > 0.0 && self.gate_probability < 1.0) {
+            return bad("gate_probability", "must be in (0, 1)");
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,772 @@
+//! The closed-loop error-state EKF.
+//!
+//! Protocol, per IMU sample and per epoch (`epoch_s`, e.g. 10 Hz):
+//! 1. [`Ekf::predict`] with the nominal state after the mechanization step and the
+//!    bias-compensated increment of that step. It accumulates the mean specific force
+//!    and attitude, propagates P every `propagate_every` samples, and returns `true`
+//!    when an epoch is due (P is then brought to the epoch time: P_{k|k−1}).
+//! 2. Any of the `update_*` methods, all evaluated at the same nominal state; they
+//!    accumulate the error estimate x̂ (innovations are taken against z − h(nominal) − H x̂).
+//! 3. [`Ekf::feedback`]: the correction to apply to the mechanization; x̂ is reset to
+//!    zero (odometer scales and segment holds are corrected inside the filter).
+//! 4. [`Ekf::close_epoch`] with the corrected nominal state: returns the epoch record
+//!    (for the RTS smoother and the trajectory output).
+//!
+//! Every update is χ²-gated on its whole innovation vector; rejections are counted.
+
+use crate::chi2::chi2_quantile;
+use crate::config::{FilterConfig, JunctionModel};
+use crate::junction::Phase;
+use crate::model::{euler_sensitivity, system_matrix, BiasModel, Linearization, NoiseDensities};
+use crate::record::{EpochRecord, NavSnapshot};
+use crate::state::*;
+use crate::FilterError;
+use nalgebra::{DMatrix, DVector, Matrix3, Vector3};
+use pignav_core::attitude::{euler_from_dcm, skew, wrap_pi};
+use pignav_core::earth;
+use pignav_core::imu::ImuIncrement;
+use pignav_core::runfolder::RunConfig;
+use pignav_mechanization::{NavCorrection, NavState, Strapdown};
+use serde::{Deserialize, Serialize};
+
+/// Accepted / rejected counts of one kind of update.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct UpdateCount {
+    pub accepted: u64,
+    pub rejected: u64,
+}
+
+/// What the filter did and refused, for logs and tests.
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct FilterStats {
+    pub epochs: u64,
+    pub propagations: u64,
+    pub zupt: UpdateCount,
+    pub zaru: UpdateCount,
+    pub nhc: UpdateCount,
+    /// Per wheel row.
+    pub odometer: UpdateCount,
+    pub position: UpdateCount,
+    pub hold: UpdateCount,
+    /// Wheel readings excluded as slipping, per wheel.
+    pub slip_exclusions: [u64; MAX_FILTER_WHEELS],
+    pub segments_started: u64,
+    /// Updates called outside an epoch (between `close_epoch` and the next due epoch).
+    pub out_of_epoch_updates: u64,
+}
+
+/// The outcome of one update call.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct UpdateReport {
+    /// Rows applied.
+    pub rows_used: usize,
+    /// Rows refused by the gate or the slip test.
+    pub rows_rejected: usize,
+    /// Normalized innovation squared of the (last) gated group, when computed.
+    pub nis: Option<f64>,
+}
+
+impl UpdateReport {
+    fn none() -> Self {
+        Self {
+            rows_used: 0,
+            rows_rejected: 0,
+            nis: None,
+        }
+    }
+}
+
+/// One linear measurement row: z − h(nominal) ≈ h x + noise of variance `r`.
+#[derive(Debug, Clone, Copy)]
+struct MeasRow {
+    h: Row,
+    y: f64,
+    r: f64,
+}
+
+/// Sums over the current propagation interval.
+#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize)]
+pub(crate) struct PropAccum {
+    pub(crate) dt_s: f64,
+    pub(crate) samples: usize,
+    pub(crate) f_ned_dt: [f64; 3],
+    pub(crate) c_dt: [f64; 9],
+}
+
+/// Sums of body velocity and compensated angle over an interval (NHC, ZARU, odometer).
+#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize)]
+pub(crate) struct MotionAccum {
+    pub(crate) dt_s: f64,
+    pub(crate) vb_dt: [f64; 3],
+    pub(crate) dtheta: [f64; 3],
+}
+
+impl MotionAccum {
+    fn add(&mut self, vb: &Vector3<f64>, inc: &ImuIncrement) {
+        self.dt_s += inc.dt_s;
+        for i in 0..3 {
+            self.vb_dt[i] += vb[i] * inc.dt_s;
+            self.dtheta[i] += inc.dtheta_rad[i];
+        }
+    }
+    fn mean_body_velocity(&self) -> Vector3<f64> {
+        Vector3::from(self.vb_dt) / self.dt_s
+    }
+    fn mean_rate(&self) -> Vector3<f64> {
+        Vector3::from(self.dtheta) / self.dt_s
+    }
+}
+
+/// The pitch/heading held in the current straight segment.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Hold {
+    pub segment: u64,
+    pub pitch_rad: f64,
+    pub heading_rad: f64,
+}
+
+/// Odometer bookkeeping between odometer updates.
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+pub(crate) struct OdoState {
+    pub(crate) last_distances_m: Option<Vec<f64>>,
+    pub(crate) motion: MotionAccum,
+}
+
+/// The error-state EKF.
+#[derive(Debug, Clone)]
+pub struct Ekf {
+    pub(crate) cfg: FilterConfig,
+    pub(crate) bias: BiasModel,
+    pub(crate) noise: NoiseDensities,
+    pub(crate) gyro_arw: f64,
+    pub(crate) odo_noise_std_m: f64,
+    pub(crate) x: Vector,
+    pub(crate) p: Matrix,
+    /// P_{k|k−1} at the current epoch.
+    pub(crate) p_pred: Matrix,
+    /// Transition since the previous epoch (includes a segment-start clone).
+    pub(crate) phi_epoch: Matrix,
+    /// Sum of the corrections fed back in the current epoch.
+    pub(crate) correction_sum: Vector,
+    pub(crate) prop: PropAccum,
+    pub(crate) epoch_motion: MotionAccum,
+    pub(crate) odo: OdoState,
+    pub(crate) odo_scale: [f64; MAX_FILTER_WHEELS],
+    pub(crate) hold: Option<Hold>,
+    pub(crate) pending_segment: Option<u64>,
+    pub(crate) last_nav: NavState,
+    pub(crate) next_epoch_t_s: f64,
+    pub(crate) in_epoch: bool,
+    pub(crate) distance_m: f64,
+    pub(crate) stats: FilterStats,
+    /// χ² gate per group size (index = rows), from `gate_probability`.
+    pub(crate) gates: [f64; MAX_GROUP + 1],
+}
+
+/// Largest update group (rows) with a cached gate.
+const MAX_GROUP: usize = 8;
+
+/// χ² thresholds for groups of 0..=MAX_GROUP rows.
+pub(crate) fn gate_table(p: f64) -> [f64; MAX_GROUP + 1] {
+    let mut g = [f64::INFINITY; MAX_GROUP + 1];
+    for (m, v) in g.iter_mut().enumerate().skip(1) {
+        *v = chi2_quantile(p, m);
+    }
+    g
+}
+
+/// (F Δt) M for F Δt given by its nonzeros (row, column, value).
+fn sparse_mul(nz: &[(usize, usize, f64)], m: &Matrix) -> Matrix {
+    let mut out = Matrix::zeros();
+    for &(i, j, v) in nz {
+        for c in 0..N {
+            out[(i, c)] += v * m[(j, c)];
+        }
+    }
+    out
+}
+
+fn sparse_mul_vec(nz: &[(usize, usize, f64)], x: &Vector) -> Vector {
+    let mut out = Vector::zeros();
+    for &(i, j, v) in nz {
+        out[i] += v * x[j];
+    }
+    out
+}
+
+fn fill3(m: &mut Row, at: usize, v: &nalgebra::RowVector3<f64>) {
+    m.fixed_view_mut::<1, 3>(0, at).copy_from(v);
+}
+
+impl Ekf {
+    /// A filter at the launcher: P from `cfg` and the run.toml specs, x̂ = 0.
+    pub fn new(cfg: FilterConfig, run: &RunConfig, nav0: &NavState) -> Result<Self, FilterError> {
+        cfg.validate()?;
+        let imu = &run.imu;
+        let bias = BiasModel {
+            gyro_tau_s: imu.gyro_bias_tau,
+            accel_tau_s: imu.accel_bias_tau,
+        };
+        let sg = imu.gyro_bias_rad_s();
+        let sa = imu.accel_bias_m_s2();
+        let noise = NoiseDensities {
+            vel: imu.accel_vrw_m_per_s_sqrt_s().powi(2),
+            att: imu.gyro_arw_rad_per_sqrt_s().powi(2),
+            gyro_bias: 2.0 * sg * sg / imu.gyro_bias_tau,
+            accel_bias: 2.0 * sa * sa / imu.accel_bias_tau,
+            odo_scale: cfg.odometer_scale_rw_per_sqrt_s.powi(2),
+        };
+        let mut d = [0.0; N];
+        let tilt = cfg.initial_tilt_std_deg.to_radians().powi(2);
+        for i in 0..3 {
+            d[POS + i] = cfg.start_position_std_m.powi(2);
+            d[VEL + i] = cfg.initial_velocity_std_mps.powi(2);
+            d[BG + i] = (cfg.initial_bias_factor * sg).powi(2);
+            d[BA + i] = (cfg.initial_bias_factor * sa).powi(2);
+        }
+        d[ATT] = tilt;
+        d[ATT + 1] = tilt;
+        d[ATT + 2] = run.start.heading_std.to_radians().powi(2);
+        for w in 0..MAX_FILTER_WHEELS {
+            d[ODO + w] = run.odometer.scale_std.powi(2);
+        }
+        d[CLONE] = cfg.clone_park_std_deg.to_radians().powi(2);
+        d[CLONE + 1] = d[CLONE];
+        let p = Matrix::from_diagonal(&Vector::from_column_slice(&d));
+        let cfg_gate = cfg.gate_probability;
+        Ok(Self {
+            gyro_arw: imu.gyro_arw_rad_per_sqrt_s(),
+            odo_noise_std_m: run.odometer.noise_std,
+            next_epoch_t_s: nav0.t_s + cfg.epoch_s,
+            cfg,
+            bias,
+            noise,
+            x: Vector::zeros(),
+            p,
+            p_pred: p,
+            phi_epoch: Matrix::identity(),
+            correction_sum: Vector::zeros(),
+            prop: PropAccum::default(),
+            epoch_motion: MotionAccum::default(),
+            odo: OdoState::default(),
+            odo_scale: [0.0; MAX_FILTER_WHEELS],
+            hold: None,
+            pending_segment: None,
+            last_nav: *nav0,
+            in_epoch: false,
+            distance_m: 0.0,
+            stats: FilterStats::default(),
+            gates: gate_table(cfg_gate),
+        })
+    }
+
+    pub fn config(&self) -> &FilterConfig {
+        &self.cfg
+    }
+    pub fn covariance(&self) -> &Matrix {
+        &self.p
+    }
+    pub fn error_state(&self) -> &Vector {
+        &self.x
+    }
+    pub fn stats(&self) -> &FilterStats {
+        &self.stats
+    }
+    /// Running estimates of the odometer scale errors (measured = (1 + k) true).
+    pub fn odometer_scales(&self) -> &[f64; MAX_FILTER_WHEELS] {
+        &self.odo_scale
+    }
+    pub fn hold(&self) -> Option<&Hold> {
+        self.hold.as_ref()
+    }
+    /// Path length of the nominal trajectory since the start (m).
+    pub fn distance_m(&self) -> f64 {
+        self.distance_m
+    }
+    /// Start of the next epoch (s).
+    pub fn next_epoch_t_s(&self) -> f64 {
+        self.next_epoch_t_s
+    }
+
+    /// Time update for one IMU sample: `nav` is the nominal state after the step,
+    /// `inc` the bias-compensated increment of that step. Returns `true` when an epoch
+    /// is due; the caller then updates, feeds back and calls [`Ekf::close_epoch`].
+    pub fn predict(&mut self, nav: &NavState, inc: &ImuIncrement) -> bool {
+        if !(inc.dt_s > 0.0 && inc.dt_s.is_finite()) {
+            return self.in_epoch;
+        }
+        let c = &nav.c_bn;
+        let f_ned_dt = c * inc.dv_mps;
+        let a = &mut self.prop;
+        a.dt_s += inc.dt_s;
+        a.samples += 1;
+        for i in 0..3 {
+            a.f_ned_dt[i] += f_ned_dt[i];
+        }
+        for (s, v) in a.c_dt.iter_mut().zip(c.iter()) {
+            *s += v * inc.dt_s;
+        }
+        let vb = c.tr_mul(&nav.v_ned_mps);
+        self.epoch_motion.add(&vb, inc);
+        self.odo.motion.add(&vb, inc);
+        self.distance_m += nav.v_ned_mps.norm() * inc.dt_s;
+        self.last_nav = *nav;
+        if self.prop.samples >= self.cfg.propagate_every {
+            self.propagate();
+        }
+        if !self.in_epoch && nav.t_s >= self.next_epoch_t_s - 1e-9 {
+            self.propagate();
+            self.p_pred = self.p;
+            self.in_epoch = true;
+        }
+        self.in_epoch
+    }
+
+    /// [`Ekf::predict`] from the mechanization itself: its state and the compensated
+    /// increment of its last step. A step the mechanization skipped (its last increment
+    /// does not end at the state time) is not counted twice.
+    pub fn predict_strapdown(&mut self, sd: &Strapdown) -> bool {
+        match sd.last_compensated() {
+            Some(inc) if inc.t_s == sd.state().t_s && inc.t_s > self.last_nav.t_s => {
+                let inc = *inc;
+                self.predict(sd.state(), &inc)
+            }
+            _ => self.in_epoch,
+        }
+    }
+
+    /// Propagates P over the accumulated interval: Φ = I + F Δt with F at the mean
+    /// specific force and attitude, P ← Φ P Φᵀ + Q Δt (Groves eq. 3.46, 14.82).
+    fn propagate(&mut self) {
+        let a = self.prop;
+        if a.samples == 0 || a.dt_s <= 0.0 {
+            return;
+        }
+        let n = &self.last_nav;
+        let lin = Linearization {
+            lat_rad: n.lat_rad,
+            h_m: n.h_m,
+            v_ned_mps: n.v_ned_mps,
+            f_ned_mps2: Vector3::from(a.f_ned_dt) / a.dt_s,
+            c_bn: Matrix3::from_column_slice(&a.c_dt) / a.dt_s,
+        };
+        let f = system_matrix(&lin, &self.bias);
+        // Φ = I + F Δt with F sparse (~60 of N² entries): Φ P Φᵀ = P + Δt(FP + (FP)ᵀ) + Δt² (FP)Fᵀ
+        // costs a tenth of the dense triple product, identical to rounding.
+        let dt = a.dt_s;
+        let nz: Vec<(usize, usize, f64)> = (0..N)
+            .flat_map(|j| (0..N).map(move |i| (i, j)))
+            .filter(|&(i, j)| f[(i, j)] != 0.0)
+            .map(|(i, j)| (i, j, f[(i, j)] * dt))
+            .collect();
+        let fp = sparse_mul(&nz, &self.p);
+        let mut fpft = Matrix::zeros();
+        for &(i, j, v) in &nz {
+            // (FP)Fᵀ: column i gathers v · column j of FP.
+            let col = fp.column(j) * v;
+            let mut dst = fpft.column_mut(i);
+            dst += col;
+        }
+        self.p += fp + fp.transpose() + fpft;
+        let q = self.noise.discrete(dt, MAX_FILTER_WHEELS);
+        for (i, qi) in q.iter().enumerate() {
+            self.p[(i, i)] += qi;
+        }
+        symmetrize(&mut self.p);
+        let fx = sparse_mul_vec(&nz, &self.x);
+        self.x += fx;
+        let fphi = sparse_mul(&nz, &self.phi_epoch);
+        self.phi_epoch += fphi;
+        self.prop = PropAccum::default();
+        self.stats.propagations += 1;
+    }
+
+    fn note_update_time(&mut self) {
+        if !self.in_epoch {
+            self.stats.out_of_epoch_updates += 1;
+            self.propagate();
+        }
+    }
+
+    /// Gates the group on its χ² NIS, then applies the rows one by one (Joseph form).
+    fn apply_group(&mut self, rows: &[MeasRow]) -> (bool, f64) {
+        let m = rows.len();
+        let mut s = DMatrix::<f64>::zeros(m, m);
+        let mut nu = DVector::<f64>::zeros(m);
+        for (i, ri) in rows.iter().enumerate() {
+            let phi = self.p * ri.h.transpose();
+            nu[i] = ri.y - (ri.h * self.x)[0];
+            for (j, rj) in rows.iter().enumerate() {
+                s[(i, j)] = (rj.h * phi)[0];
+            }
+            s[(i, i)] += ri.r;
+        }
+        let nis = match s.clone().cholesky() {
+            Some(ch) => nu.dot(&ch.solve(&nu)),
+            None => f64::INFINITY,
+        };
+        let gate = self
+            .gates
+            .get(m)
+            .copied()
+            .unwrap_or_else(|| chi2_quantile(self.cfg.gate_probability, m));
+        if nis.is_nan() || nis > gate {
+            return (false, nis);
+        }
+        for r in rows {
+            self.scalar_update(r);
+        }
+        (true, nis)
+    }
+
+    /// Scalar Joseph update (I − khᵀ)P(I − khᵀ)ᵀ + k r kᵀ, expanded to O(N²)
+    /// (Groves eq. 3.58; exact for any gain).
+    fn scalar_update(&mut self, r: &MeasRow) {
+        let ph = self.p * r.h.transpose();
+        let s = (r.h * ph)[0] + r.r;
+        if s.is_nan() || s <= 0.0 {
+            return;
+        }
+        let k = ph / s;
+        let nu = r.y - (r.h * self.x)[0];
+        self.x += k * nu;
+        // P − k phᵀ − ph kᵀ + s k kᵀ
+        self.p -= k * ph.transpose() + ph * k.transpose();
+        self.p += k * k.transpose() * s;
+        symmetrize(&mut self.p);
+    }
+
+    /// Zero-velocity and zero-angular-rate update while static in the launcher: v = 0 and
+    /// the compensated mean rate equals the Earth rate resolved in the body frame.
+    pub fn update_static(&mut self, nav: &NavState) -> UpdateReport {
+        self.note_update_time();
+        let mut rep = UpdateReport::none();
+        let mut rows = Vec::with_capacity(3);
+        for i in 0..3 {
+            let mut h = Row::zeros();
+            h[VEL + i] = -1.0;
+            rows.push(MeasRow {
+                h,
+                y: -nav.v_ned_mps[i],
+                r: self.cfg.zupt_std_mps.powi(2),
+            });
+        }
+        self.count(&mut rep, &rows, |s| &mut s.zupt);
+        let m = self.epoch_motion;
+        if m.dt_s > 0.0 {
+            let w_ie = earth::earth_rate_ned(nav.lat_rad);
+            let pred = nav.c_bn.tr_mul(&w_ie);
+            let w = m.mean_rate();
+            // Ĉᵀω = Cᵀω + Cᵀ[ω×]ψ (from C_est = (I + [ψ×]) C).
+            let h_att = nav.c_bn.transpose() * skew(&w_ie);
+            let r = self.gyro_arw.powi(2) / m.dt_s + self.cfg.zaru_extra_std_rad_s.powi(2);
+            // y = Ĉᵀω_ie − ω̄ = Cᵀ[ω×]ψ − b_g + noise.
+            let rows: Vec<MeasRow> = (0..3)
+                .map(|i| {
+                    let mut h = Row::zeros();
+                    fill3(&mut h, ATT, &h_att.row(i).into_owned());
+                    h[BG + i] = -1.0;
+                    MeasRow {
+                        h,
+                        y: pred[i] - w[i],
+                        r,
+                    }
+                })
+                .collect();
+            self.count(&mut rep, &rows, |s| &mut s.zaru);
+        }
+        // Odometer bookkeeping restarts when the PIG starts to move.
+        self.odo = OdoState::default();
+        rep
+    }
+
+    fn count(
+        &mut self,
+        rep: &mut UpdateReport,
+        rows: &[MeasRow],
+        which: fn(&mut FilterStats) -> &mut UpdateCount,
+    ) {
+        let (ok, nis) = self.apply_group(rows);
+        let c = which(&mut self.stats);
+        if ok {
+            c.accepted += 1;
+            rep.rows_used += rows.len();
+        } else {
+            c.rejected += 1;
+            rep.rows_rejected += rows.len();
+        }
+        rep.nis = Some(nis);
+    }
+
+    /// Rows of the body-frame velocity of a point at lever arm `l`, component `axis`:
+    /// ṽ_b = Ĉᵀv̂ + ω×l ⇒ ṽ_b − v_b = Cᵀδv + Cᵀ[v×]ψ (Groves 2013 ch. 16 odometry, ψ as above).
+    fn body_velocity_row(nav: &NavState, axis: usize) -> Row {
+        let ct = nav.c_bn.transpose();
+        let dv = ct.row(axis).into_owned();
+        let datt = (ct * skew(&nav.v_ned_mps)).row(axis).into_owned();
+        let mut h = Row::zeros();
+        fill3(&mut h, VEL, &(-dv));
+        fill3(&mut h, ATT, &(-datt));
+        h
+    }
+
+    /// Non-holonomic constraint: zero mean lateral and vertical body velocity over the epoch.
+    pub fn update_nhc(&mut self, nav: &NavState) -> UpdateReport {
+        self.note_update_time();
+        let mut rep = UpdateReport::none();
+        let m = self.epoch_motion;
+        if m.dt_s <= 0.0 {
+            return rep;
+        }
+        let l = Vector3::from(self.cfg.nhc_lever_arm_m);
+        let vb = m.mean_body_velocity() + m.mean_rate().cross(&l);
+        let rows: Vec<MeasRow> = [1usize, 2]
+            .iter()
+            .map(|&ax| MeasRow {
+                h: Self::body_velocity_row(nav, ax),
+                y: -vb[ax],
+                r: self.cfg.nhc_std_mps.powi(2),
+            })
+            .collect();
+        self.count(&mut rep, &rows, |s| &mut s.nhc);
+        rep
+    }
+
+    /// Odometer update from cumulative wheel distances (m) at the epoch time. Every
+    /// `odometer_interval_s` it compares each wheel's mean speed (scale-corrected) with
+    /// the INS mean forward speed at that wheel; slipping wheels are excluded first.
+    pub fn update_odometer(&mut self, nav: &NavState, wheel_distances_m: &[f64]) -> UpdateReport {
+        self.note_update_time();
+        let mut rep = UpdateReport::none();
+        let wheels = wheel_distances_m.len().min(MAX_FILTER_WHEELS);
+        let Some(last) = self.odo.last_distances_m.clone() else {
+            self.odo = OdoState {
+                last_distances_m: Some(wheel_distances_m[..wheels].to_vec()),
+                motion: MotionAccum::default(),
+            };
+            return rep;
+        };
+        let m = self.odo.motion;
+        if m.dt_s < self.cfg.odometer_interval_s - 1e-9 || last.len() != wheels {
+            if last.len() != wheels {
+                self.odo.last_distances_m = Some(wheel_distances_m[..wheels].to_vec());
+            }
+            return rep;
+        }
+        let t = m.dt_s;
+        let w_mean = m.mean_rate();
+        let vb = m.mean_body_velocity();
+        let mut speeds = Vec::with_capacity(wheels);
+        let mut ins = Vec::with_capacity(wheels);
+        for w in 0..wheels {
+            let raw = (wheel_distances_m[w] - last[w]) / t;
+            speeds.push(raw / (1.0 + self.odo_scale[w]));
+            ins.push(vb.x + w_mean.cross(&self.cfg.wheel_lever_arm(w)).x);
+        }
+        let keep = self.slip_screen(&speeds, &ins);
+        let base_r = 2.0 * self.odo_noise_std_m.powi(2) / (t * t) + self.cfg.odometer_extra_std_mps.powi(2);
+        for w in 0..wheels {
+            if !keep[w] {
+                self.stats.slip_exclusions[w] += 1;
+                rep.rows_rejected += 1;
+                continue;
+            }
+            let mut h = Self::body_velocity_row(nav, 0);
+            h[ODO + w] = speeds[w];
+            let row = MeasRow {
+                h,
+                y: speeds[w] - ins[w],
+                r: base_r / (1.0 + self.odo_scale[w]).powi(2),
+            };
+            let mut sub = UpdateReport::none();
+            self.count(&mut sub, &[row], |s| &mut s.odometer);
+            rep.rows_used += sub.rows_used;
+            rep.rows_rejected += sub.rows_rejected;
+            rep.nis = sub.nis;
+        }
+        self.odo = OdoState {
+            last_distances_m: Some(wheel_distances_m[..wheels].to_vec()),
+            motion: MotionAccum::default(),
+        };
+        rep
+    }
+
+    /// A wheel is kept when it agrees, within the slip threshold, with the median of the
+    /// other wheels and the INS (the INS votes so that two wheels can outvote neither).
+    fn slip_screen(&self, speeds: &[f64], ins: &[f64]) -> Vec<bool> {
+        (0..speeds.len())
+            .map(|w| {
+                let mut voters: Vec<f64> = speeds
+                    .iter()
+                    .enumerate()
+                    .filter(|(j, _)| *j != w)
+                    .map(|(_, s)| *s)
+                    .collect();
+                voters.push(ins[w]);
+                voters.sort_by(f64::total_cmp);
+                let med = voters[voters.len() / 2];
+                let tol = self.cfg.slip_threshold_mps + self.cfg.slip_threshold_rel * med.abs();
+                (speeds[w] - med).abs() <= tol
+            })
+            .collect()
+    }
+
+    /// Position update (AGM, launcher, receiver): the PIG was at (lat, lon, h) at `t_meas_s`,
+    /// with 1σ `std_m` per axis; the epoch's velocity bridges t_meas to the nominal time.
+    pub fn update_position(
+        &mut self,
+        nav: &NavState,
+        lat_rad: f64,
+        lon_rad: f64,
+        h_m: f64,
+        t_meas_s: f64,
+        std_m: f64,
+    ) -> UpdateReport {
+        self.note_update_time();
+        let mut rep = UpdateReport::none();
+        let rm = earth::meridian_radius_m(nav.lat_rad) + nav.h_m;
+        let rn = earth::transverse_radius_m(nav.lat_rad) + nav.h_m;
+        let dt = nav.t_s - t_meas_s;
+        let meas_minus_nom = Vector3::new(
+            (lat_rad - nav.lat_rad) * rm,
+            wrap_pi(lon_rad - nav.lon_rad) * rn * nav.lat_rad.cos(),
+            -(h_m - nav.h_m),
+        ) + nav.v_ned_mps * dt;
+        let rows: Vec<MeasRow> = (0..3)
+            .map(|i| {
+                let mut h = Row::zeros();
+                h[POS + i] = -1.0;
+                h[VEL + i] = dt;
+                MeasRow {
+                    h,
+                    y: meas_minus_nom[i],
+                    r: std_m * std_m,
+                }
+            })
+            .collect();
+        self.count(&mut rep, &rows, |s| &mut s.position);
+        rep
+    }
+
+    /// Junction hold for this epoch. In a new straight segment the hold is (re)started at
+    /// the end of this epoch; inside a segment it is applied (chapter eq. 17–18 H1/H2
+    /// pitch/azimuth rows, or the cloned form); in a junction nothing happens (eq. 19–20).
+    pub fn update_junction_hold(&mut self, nav: &NavState, phase: Phase) -> UpdateReport {
+        self.note_update_time();
+        let mut rep = UpdateReport::none();
+        if self.cfg.junction_model == JunctionModel::None {
+            return rep;
+        }
+        // Inside a junction nothing is held; the hold survives a weld (same segment id after it).
+        let Phase::Straight { segment } = phase else {
+            return rep;
+        };
+        let Some(hold) = self.hold.filter(|h| h.segment == segment) else {
+            self.pending_segment = Some(segment);
+            return rep;
+        };
+        let (_, pitch, heading) = euler_from_dcm(&nav.c_bn);
+        let he = euler_sensitivity(&nav.c_bn);
+        let r = self.cfg.hold_std_deg.to_radians().powi(2);
+        let y = [hold.pitch_rad - pitch, wrap_pi(hold.heading_rad - heading)];
+        let rows: Vec<MeasRow> = (0..2)
+            .map(|i| {
+                let mut h = Row::zeros();
+                fill3(&mut h, ATT, &(-he.row(i).into_owned()));
+                if self.cfg.junction_model == JunctionModel::Clone {
+                    h[CLONE + i] = 1.0;
+                }
+                MeasRow { h, y: y[i], r }
+            })
+            .collect();
+        self.count(&mut rep, &rows, |s| &mut s.hold);
+        rep
+    }
+
+    /// The correction to feed back now; resets x̂ to zero. Odometer scales and the
+    /// segment hold are corrected here.
+    pub fn feedback(&mut self) -> NavCorrection {
+        let x = self.x;
+        let v3 = |at: usize| Vector3::new(x[at], x[at + 1], x[at + 2]);
+        for w in 0..MAX_FILTER_WHEELS {
+            self.odo_scale[w] += x[ODO + w];
+        }
+        if let Some(h) = self.hold.as_mut() {
+            if self.cfg.junction_model == JunctionModel::Clone {
+                h.pitch_rad -= x[CLONE];
+                h.heading_rad = wrap_pi(h.heading_rad - x[CLONE + 1]);
+            }
+        }
+        self.correction_sum += x;
+        self.x = Vector::zeros();
+        NavCorrection {
+            position_error_ned_m: v3(POS),
+            velocity_error_ned_mps: v3(VEL),
+            attitude_error_rad: v3(ATT),
+            gyro_bias_delta_rad_s: v3(BG),
+            accel_bias_delta_mps2: v3(BA),
+        }
+    }
+
+    /// Ends the epoch: `nav` is the nominal state after the feedback was applied. Returns
+    /// the record (x̂_{k|k} fed back, P_{k|k}, P_{k|k−1}, Φ_{k−1→k}); starts a pending
+    /// segment hold (which clones into the next interval's transition).
+    pub fn close_epoch(&mut self, nav: &NavState) -> EpochRecord {
+        if self.x.iter().any(|v| *v != 0.0) {
+            // A caller that skipped feedback still gets a consistent record.
+            let _ = self.feedback();
+        }
+        let rec = EpochRecord {
+            t_s: nav.t_s,
+            distance_m: self.distance_m,
+            nav: NavSnapshot::from(nav),
+            correction: self.correction_sum,
+            p_post: self.p,
+            p_pred: self.p_pred,
+            phi: self.phi_epoch,
+        };
+        self.phi_epoch = Matrix::identity();
+        self.correction_sum = Vector::zeros();
+        if let Some(segment) = self.pending_segment.take() {
+            self.start_hold(nav, segment);
+        }
+        self.epoch_motion = MotionAccum::default();
+        self.in_epoch = false;
+        self.stats.epochs += 1;
+        while self.next_epoch_t_s <= nav.t_s + 1e-9 {
+            self.next_epoch_t_s += self.cfg.epoch_s;
+        }
+        self.last_nav = *nav;
+        rec
+    }
+
+    /// Holds the corrected nominal pitch/heading. The clone model also copies the
+    /// attitude error into the clone states: x_c = H_e ψ, P ← J P Jᵀ (stochastic cloning,
+    /// Roumeliotis & Burdick 2002), and J enters the next interval's Φ.
+    fn start_hold(&mut self, nav: &NavState, segment: u64) {
+        let (_, pitch, heading) = euler_from_dcm(&nav.c_bn);
+        self.hold = Some(Hold {
+            segment,
+            pitch_rad: pitch,
+            heading_rad: heading,
+        });
+        self.stats.segments_started += 1;
+        if self.cfg.junction_model != JunctionModel::Clone {
+            return;
+        }
+        let he = euler_sensitivity(&nav.c_bn);
+        let mut j = Matrix::identity();
+        for i in 0..2 {
+            for c in 0..N {
+                j[(CLONE + i, c)] = 0.0;
+            }
+            for c in 0..3 {
+                j[(CLONE + i, ATT + c)] = he[(i, c)];
+            }
+        }
+        self.p = j * self.p * j.transpose();
+        symmetrize(&mut self.p);
+        self.x = j * self.x;
+        self.phi_epoch = j * self.phi_epoch;
+    }
+}

@@ -1,0 +1,264 @@
+//! Offline driver: a run folder in, forward EKF epochs out, in one thread.
+//!
+//! Reads `run.toml`, `imu.csv`, `odometer.csv` and `agm.csv` as streams; levels in the
+//! launcher ([start] static_s of data through `StaticAlignment`), then runs the
+//! mechanization and the EKF from the first IMU sample: zero-velocity/zero-rate updates
+//! while static (and whenever every wheel stands still), odometer + NHC while moving,
+//! junction holds from the given spans, AGM passages, the launcher position at the end of
+//! the static phase and the receiver position ([end], at `t` or the last odometer sample).
+
+use crate::ekf::{Ekf, FilterStats};
+use crate::junction::{JunctionSpan, SegmentTracker};
+use crate::record::EpochRecord;
+use crate::{FilterConfig, FilterError};
+use pignav_core::imu::IncrementBuilder;
+use pignav_core::runfolder::{OdometerReader, OdometerRecord, RunFolder, TrajectoryRow, MAX_WHEELS};
+use pignav_mechanization::{StaticAlignment, StepStats, Strapdown, StrapdownConfig};
+
+/// One forward epoch as the driver hands it out.
+#[derive(Debug)]
+pub struct EpochOutput<'a> {
+    pub record: &'a EpochRecord,
+    pub row: TrajectoryRow,
+    /// An absolute position reference (launcher, AGM, receiver) was used at this epoch.
+    pub reference: bool,
+}
+
+/// Counters of a finished run.
+#[derive(Debug, Clone, PartialEq)]
+pub struct OfflineSummary {
+    pub epochs: u64,
+    pub filter: FilterStats,
+    pub strapdown: StepStats,
+    pub imu_gaps: u64,
+    pub agms_used: u64,
+    pub end_used: bool,
+}
+
+/// Everything of a run kept in memory (short runs and tests; see [`run_offline_streaming`]
+/// for long ones: a record is ~11 kB).
+#[derive(Debug)]
+pub struct OfflineResult {
+    pub rows: Vec<TrajectoryRow>,
+    pub records: Vec<EpochRecord>,
+    /// Indices into `records` of the epochs where a position reference was used.
+    pub references: Vec<usize>,
+    pub summary: OfflineSummary,
+}
+
+/// Runs the forward filter over a run folder, keeping every row and record.
+pub fn run_offline(
+    run: &RunFolder,
+    cfg: &FilterConfig,
+    junctions: Option<&[JunctionSpan]>,
+) -> Result<OfflineResult, FilterError> {
+    let mut rows = Vec::new();
+    let mut records = Vec::new();
+    let mut references = Vec::new();
+    let summary = run_offline_streaming(run, cfg, junctions, &mut |e| {
+        if e.reference {
+            references.push(records.len());
+        }
+        rows.push(e.row);
+        records.push(e.record.clone());
+        Ok(())
+    })?;
+    Ok(OfflineResult {
+        rows,
+        records,
+        references,
+        summary,
+    })
+}
+
+/// Linear interpolation of the cumulative wheel distances at a time.
+struct OdoInterp {
+    reader: OdometerReader,
+    prev: Option<OdometerRecord>,
+    next: Option<OdometerRecord>,
+    done: bool,
+}
+
+impl OdoInterp {
+    fn new(reader: OdometerReader) -> Self {
+        Self {
+            reader,
+            prev: None,
+            next: None,
+            done: false,
+        }
+    }
+
+    /// Distances at `t_s`, `None` before the first or after the last sample.
+    fn at(&mut self, t_s: f64) -> Result<Option<[f64; MAX_WHEELS]>, FilterError> {
+        while !self.done && self.next.is_none_or(|n| n.t < t_s) {
+            match self.reader.next() {
+                Some(r) => {
+                    self.prev = self.next.take();
+                    self.next = Some(r?);
+                }
+                None => self.done = true,
+            }
+        }
+        let (Some(a), Some(b)) = (self.prev, self.next) else {
+            return Ok(self.next.filter(|n| n.t == t_s).map(|n| n.d));
+        };
+        if t_s < a.t || t_s > b.t {
+            return Ok(None);
+        }
+        let f = if b.t > a.t { (t_s - a.t) / (b.t - a.t) } else { 1.0 };
+        let mut d = [0.0; MAX_WHEELS];
+        for (i, v) in d.iter_mut().enumerate().take(a.wheels) {
+            *v = a.d[i] + f * (b.d[i] - a.d[i]);
+        }
+        Ok(Some(d))
+    }
+}
+
+/// Time of the last odometer sample (the receiver arrival when [end] t is omitted).
+fn last_odometer_t(run: &RunFolder) -> Result<Option<f64>, FilterError> {
+    let mut last = None;
+    for r in run.odometer()? {
+        last = Some(r?.t);
+    }
+    Ok(last)
+}
+
+/// Initial state from the launcher's static data.
+fn align(run: &RunFolder) -> Result<pignav_mechanization::NavState, FilterError> {
+    let mut imu = run.imu()?;
+    let mut builder = IncrementBuilder::new(imu.form());
+    let mut align = StaticAlignment::new();
+    let mut t_first = None;
+    for rec in imu.by_ref() {
+        let rec = rec?;
+        let t0 = *t_first.get_or_insert(rec.t);
+        if rec.t > t0 + run.config.start.static_s {
+            break;
+        }
+        if let Some(inc) = builder.push(&rec) {
+            align.push(&inc);
+        }
+    }
+    let t0 = t_first
+        .ok_or_else(|| FilterError::Config(format!("{}: no IMU data", run.path("imu.csv").display())))?;
+    align
+        .finish(&run.config.start, t0)
+        .map_err(|e| FilterError::Config(e.to_string()))
+}
+
+/// Runs the forward filter, handing each epoch to `sink` as it closes.
+pub fn run_offline_streaming(
+    run: &RunFolder,
+    cfg: &FilterConfig,
+    junctions: Option<&[JunctionSpan]>,
+    sink: &mut dyn FnMut(EpochOutput<'_>) -> Result<(), FilterError>,
+) -> Result<OfflineSummary, FilterError> {
+    let rc = &run.config;
+    let nav0 = align(run)?;
+    let t_static_end = nav0.t_s + rc.start.static_s;
+    let mut sd = Strapdown::new(nav0, StrapdownConfig::default());
+    let mut ekf = Ekf::new(cfg.clone(), rc, &nav0)?;
+    let agms = run.agms()?;
+    let agm_std = rc
+        .agm
+        .as_ref()
+        .map_or(0.0, |a| a.position_std)
+        .hypot(cfg.agm_extra_std_m);
+    let end_t = match &rc.end {
+        Some(e) => e.t.or(last_odometer_t(run)?),
+        None => None,
+    };
+    let mut tracker = junctions.map(|j| SegmentTracker::new(j.to_vec(), cfg.hold_margin_s));
+    let mut odo = OdoInterp::new(run.odometer()?);
+    let wheels = odo.reader.wheels();
+    let mut imu = run.imu()?;
+    let mut builder = IncrementBuilder::new(imu.form());
+    let (mut next_agm, mut agms_used, mut end_used, mut start_used) = (0usize, 0u64, false, false);
+    let mut prev_d: Option<[f64; MAX_WHEELS]> = None;
+    let mut epochs = 0u64;
+    for rec in imu.by_ref() {
+        let Some(inc) = builder.push(&rec?) else { continue };
+        sd.step(&inc);
+        if !ekf.predict_strapdown(&sd) {
+            continue;
+        }
+        let nav = *sd.state();
+        let t = nav.t_s;
+        let mut reference = false;
+        let d = odo.at(t)?;
+        let standstill = match (d, prev_d) {
+            (Some(a), Some(b)) => {
+                (0..wheels).all(|i| (a[i] - b[i]).abs() < cfg.standstill_speed_mps * cfg.epoch_s)
+            }
+            _ => false,
+        };
+        prev_d = d;
+        if t <= t_static_end {
+            ekf.update_static(&nav);
+            if t + cfg.epoch_s > t_static_end && !start_used {
+                let s = &rc.start;
+                ekf.update_position(
+                    &nav,
+                    s.lat.to_radians(),
+                    s.lon.to_radians(),
+                    s.h,
+                    t,
+                    cfg.start_position_std_m,
+                );
+                start_used = true;
+                reference = true;
+            }
+        } else {
+            if cfg.standstill_zupt && standstill {
+                ekf.update_static(&nav);
+            } else {
+                ekf.update_nhc(&nav);
+                if let Some(d) = d {
+                    ekf.update_odometer(&nav, &d[..wheels]);
+                }
+            }
+            if let Some(tr) = tracker.as_mut() {
+                let phase = tr.phase(t);
+                ekf.update_junction_hold(&nav, phase);
+            }
+        }
+        while let Some(a) = agms.get(next_agm).filter(|a| a.t <= t) {
+            ekf.update_position(&nav, a.lat.to_radians(), a.lon.to_radians(), a.h, a.t, agm_std);
+            next_agm += 1;
+            agms_used += 1;
+            reference = true;
+        }
+        if let (Some(e), Some(te)) = (&rc.end, end_t) {
+            if !end_used && t >= te {
+                ekf.update_position(
+                    &nav,
+                    e.lat.to_radians(),
+                    e.lon.to_radians(),
+                    e.h,
+                    te,
+                    cfg.end_position_std_m,
+                );
+                end_used = true;
+                reference = true;
+            }
+        }
+        let c = ekf.feedback();
+        sd.apply_correction(&c);
+        let record = ekf.close_epoch(sd.state());
+        epochs += 1;
+        sink(EpochOutput {
+            row: record.trajectory_row(),
+            record: &record,
+            reference,
+        })?;
+    }
+    Ok(OfflineSummary {
+        epochs,
+        filter: ekf.stats().clone(),
+        strapdown: *sd.stats(),
+        imu_gaps: imu.gap_count(),
+        agms_used,
+        end_used,
+    })
+}

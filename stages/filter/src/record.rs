@@ -1,0 +1,193 @@
+//! Per-epoch records: what the RTS smoother needs and what the trajectory output shows.
+
+use crate::state::{matrix_from_slice, vector_from_slice, Matrix, Vector, N, POS};
+use nalgebra::{Matrix3, Vector3};
+use pignav_core::attitude::{euler_from_dcm, wrap_deg_360};
+use pignav_core::runfolder::TrajectoryRow;
+use pignav_mechanization::NavState;
+use serde::{Deserialize, Serialize};
+
+/// A [`NavState`] as plain numbers (serde, spill files).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct NavSnapshot {
+    pub t_s: f64,
+    pub lat_rad: f64,
+    pub lon_rad: f64,
+    pub h_m: f64,
+    pub v_ned_mps: [f64; 3],
+    /// C_b^n, column-major.
+    pub c_bn: [f64; 9],
+}
+
+impl From<&NavState> for NavSnapshot {
+    fn from(n: &NavState) -> Self {
+        let mut c = [0.0; 9];
+        c.copy_from_slice(n.c_bn.as_slice());
+        Self {
+            t_s: n.t_s,
+            lat_rad: n.lat_rad,
+            lon_rad: n.lon_rad,
+            h_m: n.h_m,
+            v_ned_mps: [n.v_ned_mps.x, n.v_ned_mps.y, n.v_ned_mps.z],
+            c_bn: c,
+        }
+    }
+}
+
+impl NavSnapshot {
+    pub fn to_nav(&self) -> NavState {
+        NavState {
+            t_s: self.t_s,
+            lat_rad: self.lat_rad,
+            lon_rad: self.lon_rad,
+            h_m: self.h_m,
+            v_ned_mps: Vector3::from(self.v_ned_mps),
+            c_bn: Matrix3::from_column_slice(&self.c_bn),
+        }
+    }
+}
+
+/// One output epoch k. `correction` is x̂_{k|k}, the error estimate fed back at k (the
+/// forward error relative to `nav` is zero); `nav` is the corrected nominal state;
+/// `phi` is Φ from epoch k−1 to k (including a segment-start clone), `p_pred` P_{k|k−1}.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EpochRecord {
+    pub t_s: f64,
+    pub distance_m: f64,
+    pub nav: NavSnapshot,
+    pub correction: Vector,
+    pub p_post: Matrix,
+    pub p_pred: Matrix,
+    pub phi: Matrix,
+}
+
+/// Entries of a packed symmetric N×N matrix (upper triangle, column by column).
+const PACKED: usize = N * (N + 1) / 2;
+
+/// Number of f64 in the binary form of a record (covariances packed symmetric).
+pub const RECORD_F64S: usize = 2 + 16 + N + 2 * PACKED + N * N;
+
+fn packed(m: &Matrix) -> impl Iterator<Item = f64> + '_ {
+    (0..N).flat_map(move |j| (0..=j).map(move |i| m[(i, j)]))
+}
+
+fn unpack(w: &[f64]) -> Matrix {
+    let mut m = Matrix::zeros();
+    let mut at = 0;
+    for j in 0..N {
+        for i in 0..=j {
+            m[(i, j)] = w[at];
+            m[(j, i)] = w[at];
+            at += 1;
+        }
+    }
+    m
+}
+
+impl EpochRecord {
+    /// Little-endian f64 words, fixed length [`RECORD_F64S`] (spill files).
+    pub fn encode(&self, out: &mut Vec<u8>) {
+        let n = &self.nav;
+        let head = [
+            self.t_s,
+            self.distance_m,
+            n.t_s,
+            n.lat_rad,
+            n.lon_rad,
+            n.h_m,
+            n.v_ned_mps[0],
+            n.v_ned_mps[1],
+            n.v_ned_mps[2],
+        ];
+        let words = head
+            .iter()
+            .chain(n.c_bn.iter())
+            .chain(self.correction.iter())
+            .copied()
+            .chain(packed(&self.p_post))
+            .chain(packed(&self.p_pred))
+            .chain(self.phi.iter().copied());
+        for w in words {
+            out.extend_from_slice(&w.to_le_bytes());
+        }
+    }
+
+    /// Inverse of [`EpochRecord::encode`]; `None` on a wrong length.
+    pub fn decode(bytes: &[u8]) -> Option<Self> {
+        if bytes.len() != RECORD_F64S * 8 {
+            return None;
+        }
+        let w: Vec<f64> = bytes
+            .chunks_exact(8)
+            .map(|c| f64::from_le_bytes(c.try_into().unwrap_or([0; 8])))
+            .collect();
+        let mut c = [0.0; 9];
+        c.copy_from_slice(&w[9..18]);
+        let mut at = 18;
+        let mut take = |n: usize| {
+            let s = &w[at..at + n];
+            at += n;
+            s
+        };
+        let correction = vector_from_slice(take(N))?;
+        let p_post = unpack(take(PACKED));
+        let p_pred = unpack(take(PACKED));
+        let phi = matrix_from_slice(take(N * N))?;
+        Some(Self {
+            t_s: w[0],
+            distance_m: w[1],
+            nav: NavSnapshot {
+                t_s: w[2],
+                lat_rad: w[3],
+                lon_rad: w[4],
+                h_m: w[5],
+                v_ned_mps: [w[6], w[7], w[8]],
+                c_bn: c,
+            },
+            correction,
+            p_post,
+            p_pred,
+            phi,
+        })
+    }
+
+    /// The trajectory row of this epoch with σ from `p_post`.
+    pub fn trajectory_row(&self) -> TrajectoryRow {
+        trajectory_row(&self.nav, self.distance_m, &self.p_post)
+    }
+}
+
+/// A trajectory row of `nav` with 1σ position from `p` (degrees in the output, FORMATS.md).
+pub fn trajectory_row(nav: &NavSnapshot, distance_m: f64, p: &Matrix) -> TrajectoryRow {
+    let (roll, pitch, heading) = euler_from_dcm(&Matrix3::from_column_slice(&nav.c_bn));
+    TrajectoryRow {
+        t: nav.t_s,
+        distance: distance_m,
+        lat: nav.lat_rad.to_degrees(),
+        lon: nav.lon_rad.to_degrees(),
+        h: nav.h_m,
+        vn: nav.v_ned_mps[0],
+        ve: nav.v_ned_mps[1],
+        vd: nav.v_ned_mps[2],
+        roll: roll.to_degrees(),
+        pitch: pitch.to_degrees(),
+        heading: wrap_deg_360(heading.to_degrees()),
+        std_n: p[(POS, POS)].max(0.0).sqrt(),
+        std_e: p[(POS + 1, POS + 1)].max(0.0).sqrt(),
+        std_d: p[(POS + 2, POS + 2)].max(0.0).sqrt(),
+    }
+}
+
+/// Removes an error estimate (NavCorrection's convention, est − true) from a nominal
+/// state: the nav part of `x` (δr NED m, δv, ψ). Used by the smoother; matches what the
+/// mechanization's `apply_correction` does with the same numbers.
+pub fn remove_error(nav: &NavSnapshot, x: &Vector) -> NavSnapshot {
+    let v3 = |at: usize| Vector3::new(x[at], x[at + 1], x[at + 2]);
+    let c = pignav_mechanization::NavCorrection {
+        position_error_ned_m: v3(0),
+        velocity_error_ned_mps: v3(3),
+        attitude_error_rad: v3(6),
+        ..Default::default()
+    };
+    NavSnapshot::from(&nav.to_nav().corrected(&c))
+}

@@ -1,0 +1,54 @@
+//! Error-state layout. All error states follow NavCorrection's convention (estimate minus
+//! truth) for navigation; sensor states are the *residual* errors still present in the
+//! compensated measurements (true minus the running estimate), so feedback adds them.
+
+use nalgebra::{SMatrix, SVector};
+
+/// Odometer wheels whose scale factor is in the state.
+pub const MAX_FILTER_WHEELS: usize = 4;
+/// Error-state dimension: 15 INS + wheel scales + 2 clone states (pitch, heading hold).
+pub const N: usize = 15 + MAX_FILTER_WHEELS + 2;
+
+/// δr NED (m).
+pub const POS: usize = 0;
+/// δv NED (m/s).
+pub const VEL: usize = 3;
+/// ψ attitude error, NED (rad): C_est = R(ψ) C_true.
+pub const ATT: usize = 6;
+/// Residual gyro bias (rad/s) left in the compensated rates.
+pub const BG: usize = 9;
+/// Residual accelerometer bias (m/s²) left in the compensated specific force.
+pub const BA: usize = 12;
+/// Residual odometer scale error per wheel (relative): measured = (1 + k) true.
+pub const ODO: usize = 15;
+/// Error of the held (pitch, heading) of the current straight segment (rad), est − true.
+pub const CLONE: usize = 15 + MAX_FILTER_WHEELS;
+
+pub type Vector = SVector<f64, N>;
+pub type Matrix = SMatrix<f64, N, N>;
+pub type Row = nalgebra::SMatrix<f64, 1, N>;
+
+/// Column-major copy of a fixed matrix, for serde snapshots and spill files.
+pub fn matrix_to_vec(m: &Matrix) -> Vec<f64> {
+    m.as_slice().to_vec()
+}
+
+/// Inverse of [`matrix_to_vec`]; `None` on a wrong length.
+pub fn matrix_from_slice(v: &[f64]) -> Option<Matrix> {
+    (v.len() == N * N).then(|| Matrix::from_column_slice(v))
+}
+
+pub fn vector_from_slice(v: &[f64]) -> Option<Vector> {
+    (v.len() == N).then(|| Vector::from_column_slice(v))
+}
+
+/// Forces exact symmetry (rounding in Φ P Φᵀ breaks it slowly).
+pub fn symmetrize(p: &mut Matrix) {
+    for i in 0..N {
+        for j in (i + 1)..N {
+            let m = 0.5 * (p[(i, j)] + p[(j, i)]);
+            p[(i, j)] = m;
+            p[(j, i)] = m;
+        }
+    }
+}

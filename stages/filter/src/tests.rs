@@ -1,0 +1,496 @@
+//! Behavioural tests of the filter against the real mechanization.
+
+use crate::state::*;
+use crate::*;
+use nalgebra::{Matrix3, Vector3};
+use pignav_core::attitude::{dcm_from_euler, euler_from_dcm};
+use pignav_core::earth;
+use pignav_core::imu::ImuIncrement;
+use pignav_core::runfolder::RunConfig;
+use pignav_mechanization::{NavCorrection, NavState, Strapdown, StrapdownConfig};
+
+pub(crate) const RUN_TOML: &str = r#"format_version = 1
+[start]
+lat = 45.0
+lon = -75.0
+h = 80.0
+heading = 90.0
+heading_std = 0.5
+static_s = 60.0
+[imu]
+gyro_arw = 0.3
+gyro_bias_instability = 5
+gyro_bias_tau = 300
+accel_vrw = 0.05
+accel_bias_instability = 50
+accel_bias_tau = 300
+[odometer]
+scale_std = 0.01
+noise_std = 0.002
+[agm]
+position_std = 0.1
+"#;
+
+pub(crate) fn run_config() -> RunConfig {
+    RunConfig::parse(std::path::Path::new("run.toml"), RUN_TOML).unwrap()
+}
+
+fn moving_state() -> NavState {
+    NavState {
+        t_s: 100.0,
+        lat_rad: 45f64.to_radians(),
+        lon_rad: (-75f64).to_radians(),
+        h_m: 80.0,
+        v_ned_mps: Vector3::new(1.5, 1.0, 0.05),
+        c_bn: dcm_from_euler(0.3, 0.05, 0.6),
+    }
+}
+
+/// Increments of a body turning and accelerating (not a consistent trajectory; the
+/// Jacobian test only needs the same inputs for nominal and perturbed runs).
+fn increment(t_s: f64, dt_s: f64) -> ImuIncrement {
+    let w = Vector3::new(0.05, -0.02, 0.2);
+    let f = Vector3::new(0.5, 0.3, -9.7);
+    ImuIncrement {
+        t_s,
+        dt_s,
+        dtheta_rad: w * dt_s,
+        dv_mps: f * dt_s,
+    }
+}
+
+/// Error state (first 15) of `est` against `truth`, and of their bias estimates.
+fn error_15(est: &Strapdown, truth: &Strapdown) -> [f64; 15] {
+    let c = NavCorrection::from_error(est.state(), truth.state());
+    let mut e = [0.0; 15];
+    for i in 0..3 {
+        e[POS + i] = c.position_error_ned_m[i];
+        e[VEL + i] = c.velocity_error_ned_mps[i];
+        e[ATT + i] = c.attitude_error_rad[i];
+        // Residual = true bias (the truth run's estimate) − estimate.
+        e[BG + i] = truth.gyro_bias_rad_s()[i] - est.gyro_bias_rad_s()[i];
+        e[BA + i] = truth.accel_bias_mps2()[i] - est.accel_bias_mps2()[i];
+    }
+    e
+}
+
+/// A strapdown whose error (est − truth) is `delta` in the filter's convention.
+fn perturbed(base: &NavState, delta: &[f64; 15]) -> Strapdown {
+    let v3 = |at: usize| Vector3::new(delta[at], delta[at + 1], delta[at + 2]);
+    // `corrected` removes an error, so removing −δ adds δ.
+    let c = NavCorrection {
+        position_error_ned_m: -v3(POS),
+        velocity_error_ned_mps: -v3(VEL),
+        attitude_error_rad: -v3(ATT),
+        ..Default::default()
+    };
+    let mut sd = Strapdown::new(base.corrected(&c), StrapdownConfig::default());
+    // Residual bias b − b̂ = δ with true bias 0 ⇒ b̂ = −δ.
+    sd.set_biases(-v3(BG), -v3(BA));
+    sd
+}
+
+#[test]
+fn transition_matches_numerical_jacobian_of_the_strapdown() {
+    // Propagate 1 s at 400 Hz; Φ from the filter (propagated every sample) against central
+    // differences of the mechanization, column by column, in units of each perturbation.
+    let base = moving_state();
+    let dt = 0.0025;
+    let steps = 400;
+    let eps = [
+        1.0, 1.0, 1.0, 0.01, 0.01, 0.01, 1e-4, 1e-4, 1e-4, 1e-5, 1e-5, 1e-5, 1e-3, 1e-3, 1e-3,
+    ];
+    let cfg = FilterConfig {
+        propagate_every: 1,
+        epoch_s: dt * steps as f64,
+        ..FilterConfig::default()
+    };
+    let mut ekf = Ekf::new(cfg, &run_config(), &base).unwrap();
+    let mut truth = Strapdown::new(base, StrapdownConfig::default());
+    let incs: Vec<ImuIncrement> = (1..=steps)
+        .map(|k| increment(base.t_s + k as f64 * dt, dt))
+        .collect();
+    let mut due = false;
+    for inc in &incs {
+        truth.step(inc);
+        due = ekf.predict_strapdown(&truth);
+    }
+    assert!(due, "an epoch is due after epoch_s");
+    let rec = ekf.close_epoch(truth.state());
+    let mut worst = 0.0f64;
+    for j in 0..15 {
+        let mut plus = [0.0; 15];
+        plus[j] = eps[j];
+        let mut minus = [0.0; 15];
+        minus[j] = -eps[j];
+        let (mut sp, mut sm) = (perturbed(&base, &plus), perturbed(&base, &minus));
+        for inc in &incs {
+            sp.step(inc);
+            sm.step(inc);
+        }
+        let (ep, em) = (error_15(&sp, &truth), error_15(&sm, &truth));
+        // Bias rows: the mechanization holds biases constant, the model lets them decay
+        // as Gauss–Markov; that block is checked against exp(−T/τ) below.
+        for i in 0..9 {
+            let numeric = (ep[i] - em[i]) / (2.0 * eps[j]);
+            // Dimensionless: response in units of eps[i] per unit eps[j].
+            let d = (numeric - rec.phi[(i, j)]) * eps[j] / eps[i];
+            worst = worst.max(d.abs());
+            assert!(
+                d.abs() < 1e-3,
+                "Φ[{i},{j}] filter {} vs numeric {numeric} (scaled diff {d})",
+                rec.phi[(i, j)]
+            );
+        }
+    }
+    eprintln!("worst scaled Φ difference {worst:e}");
+    let run = run_config();
+    let t = dt * steps as f64;
+    for i in 0..3 {
+        let g = (-t / run.imu.gyro_bias_tau).exp();
+        let a = (-t / run.imu.accel_bias_tau).exp();
+        // First-order Φ per 2.5 ms sample: (1 − dt/τ)^n = exp(−T/τ) to O(dt/τ).
+        assert!((rec.phi[(BG + i, BG + i)] - g).abs() < 1e-6);
+        assert!((rec.phi[(BA + i, BA + i)] - a).abs() < 1e-6);
+    }
+}
+
+#[test]
+fn euler_sensitivity_matches_finite_differences() {
+    let c = dcm_from_euler(0.7, 0.4, -2.0);
+    let he = crate::model::euler_sensitivity(&c);
+    let (_, p0, h0) = euler_from_dcm(&c);
+    for k in 0..3 {
+        let mut psi = Vector3::zeros();
+        psi[k] = 1e-6;
+        let (_, p1, h1) = euler_from_dcm(&(pignav_core::attitude::dcm_from_rotation_vector(&psi) * c));
+        assert!(((p1 - p0) / 1e-6 - he[(0, k)]).abs() < 1e-5);
+        assert!(((h1 - h0) / 1e-6 - he[(1, k)]).abs() < 1e-5);
+    }
+}
+
+/// Runs predict over `secs` with a frozen nominal state (for update-only tests).
+fn idle(ekf: &mut Ekf, nav: &mut NavState, secs: f64) {
+    let dt = 0.01;
+    for _ in 0..(secs / dt).round() as usize {
+        nav.t_s += dt;
+        let inc = ImuIncrement {
+            t_s: nav.t_s,
+            dt_s: dt,
+            dtheta_rad: Vector3::zeros(),
+            dv_mps: nav.c_bn.tr_mul(&Vector3::new(0.0, 0.0, -9.8)) * dt,
+        };
+        ekf.predict(nav, &inc);
+    }
+}
+
+#[test]
+fn position_update_removes_a_known_offset_and_gates_outliers() {
+    let truth = moving_state();
+    let mut nav = truth;
+    // The nominal is 2 m north and 1 m up (δr_D = −1) of the truth.
+    let rm = earth::meridian_radius_m(nav.lat_rad) + nav.h_m;
+    nav.lat_rad += 2.0 / rm;
+    nav.h_m += 1.0;
+    let cfg = FilterConfig {
+        start_position_std_m: 10.0,
+        ..Default::default()
+    };
+    let mut ekf = Ekf::new(cfg, &run_config(), &nav).unwrap();
+    idle(&mut ekf, &mut nav, 0.1);
+    let t = nav.t_s;
+    let rep = ekf.update_position(&nav, truth.lat_rad, truth.lon_rad, truth.h_m, t, 0.01);
+    assert_eq!(rep.rows_used, 3);
+    let c = ekf.feedback();
+    // Posterior mean: prior 10 m vs 0.01 m measurement ⇒ gain 1 − 1e-6.
+    assert!(
+        (c.position_error_ned_m - Vector3::new(2.0, 0.0, -1.0)).norm() < 1e-4,
+        "{c:?}"
+    );
+    let corrected = nav.corrected(&c);
+    ekf.close_epoch(&corrected);
+    // A marker 100 m away with 0.1 m σ is refused and counted.
+    let mut nav = corrected;
+    idle(&mut ekf, &mut nav, 0.1);
+    let rep = ekf.update_position(
+        &nav,
+        truth.lat_rad + 100.0 / rm,
+        truth.lon_rad,
+        truth.h_m,
+        nav.t_s,
+        0.1,
+    );
+    assert_eq!((rep.rows_used, rep.rows_rejected), (0, 3));
+    assert_eq!(ekf.stats().position.rejected, 1);
+    assert_eq!(ekf.error_state().norm(), 0.0);
+}
+
+#[test]
+fn static_updates_observe_the_gyro_bias() {
+    // Level, heading east, gyro bias 5 deg/h (the spec's 1σ) on every axis, noise-free.
+    let run = run_config();
+    let lat = run.start.lat.to_radians();
+    let c_bn = dcm_from_euler(0.0, 0.0, 90f64.to_radians());
+    let bias = Vector3::new(1.0, -1.0, 1.0) * 5f64.to_radians() / 3600.0;
+    let w_b = c_bn.tr_mul(&earth::earth_rate_ned(lat)) + bias;
+    let f_b = c_bn.tr_mul(&(-earth::gravity_ned(lat, run.start.h)));
+    let nav0 = NavState {
+        t_s: 0.0,
+        lat_rad: lat,
+        lon_rad: run.start.lon.to_radians(),
+        h_m: run.start.h,
+        v_ned_mps: Vector3::zeros(),
+        c_bn,
+    };
+    let mut sd = Strapdown::new(nav0, StrapdownConfig::default());
+    let mut ekf = Ekf::new(FilterConfig::default(), &run, &nav0).unwrap();
+    let p0 = ekf.covariance()[(BG + 2, BG + 2)];
+    let dt = 0.005;
+    for k in 1..=(60.0 / dt) as usize {
+        let inc = ImuIncrement {
+            t_s: k as f64 * dt,
+            dt_s: dt,
+            dtheta_rad: w_b * dt,
+            dv_mps: f_b * dt,
+        };
+        sd.step(&inc);
+        if ekf.predict_strapdown(&sd) {
+            ekf.update_static(sd.state());
+            let c = ekf.feedback();
+            sd.apply_correction(&c);
+            ekf.close_epoch(sd.state());
+        }
+    }
+    // Noise-free data: the estimate must sit inside the filter's own 3σ, and the static
+    // updates must have shrunk the (ZARU-only) vertical bias variance.
+    let err = sd.gyro_bias_rad_s() - bias;
+    for i in 0..3 {
+        let sigma = ekf.covariance()[(BG + i, BG + i)].sqrt();
+        assert!(
+            err[i].abs() < 3.0 * sigma,
+            "axis {i}: error {} vs σ {sigma}",
+            err[i]
+        );
+    }
+    let ratio = ekf.covariance()[(BG + 2, BG + 2)] / p0;
+    eprintln!("static: bias error {err:?}, vertical variance ratio {ratio}");
+    assert!(ratio < 0.3, "{ratio}");
+    assert!(sd.state().v_ned_mps.norm() < 1e-3);
+    assert_eq!(ekf.stats().zupt.rejected + ekf.stats().zaru.rejected, 0);
+}
+
+fn level_north(speed: f64) -> NavState {
+    NavState {
+        t_s: 0.0,
+        lat_rad: 45f64.to_radians(),
+        lon_rad: 0.0,
+        h_m: 0.0,
+        v_ned_mps: Vector3::new(speed, 0.0, 0.0),
+        c_bn: Matrix3::identity(),
+    }
+}
+
+#[test]
+fn a_slipping_wheel_is_excluded_and_counted() {
+    let mut nav = level_north(1.0);
+    let mut ekf = Ekf::new(FilterConfig::default(), &run_config(), &nav).unwrap();
+    let mut d = [0.0f64; 3];
+    let mut slips = 0;
+    for epoch in 0..20 {
+        idle(&mut ekf, &mut nav, 0.1);
+        // Wheels 1 and 2 roll at 1 m/s; wheel 3 spins at 1.5 m/s from epoch 10 on.
+        d[0] += 0.1;
+        d[1] += 0.1;
+        d[2] += if epoch >= 10 { 0.15 } else { 0.1 };
+        let rep = ekf.update_odometer(&nav, &d);
+        slips += rep.rows_rejected;
+        let c = ekf.feedback();
+        nav = nav.corrected(&c);
+        ekf.close_epoch(&nav);
+    }
+    // The first call only anchors the distances; with a 0.5 s interval the updates come
+    // at epochs 5, 10 and 15. Wheel 3 is 0.1 m/s fast over (5, 10] and 0.5 m/s over
+    // (10, 15]: both exceed the 0.05 + 5 % threshold.
+    assert_eq!(ekf.stats().slip_exclusions, [0, 0, 2, 0]);
+    assert_eq!(slips, 2);
+    assert_eq!(ekf.stats().odometer.accepted, 3 * 3 - 2);
+    assert_eq!(ekf.stats().odometer.rejected, 0);
+}
+
+/// Runs a straight segment with holds; returns (heading σ at hold start, at the end).
+fn hold_run(model: JunctionModel) -> (f64, f64) {
+    let mut nav = level_north(1.0);
+    let cfg = FilterConfig {
+        junction_model: model,
+        ..Default::default()
+    };
+    let mut ekf = Ekf::new(cfg, &run_config(), &nav).unwrap();
+    let mut sigma_start = None;
+    for _ in 0..1000 {
+        idle(&mut ekf, &mut nav, 0.1);
+        ekf.update_junction_hold(&nav, Phase::Straight { segment: 0 });
+        let c = ekf.feedback();
+        nav = nav.corrected(&c);
+        ekf.close_epoch(&nav);
+        if sigma_start.is_none() {
+            sigma_start = Some(ekf.covariance()[(ATT + 2, ATT + 2)].sqrt());
+            if model == JunctionModel::Clone {
+                // The clone copies the heading error exactly: equal variance, correlation 1.
+                let p = ekf.covariance();
+                assert!((p[(CLONE + 1, CLONE + 1)] - p[(ATT + 2, ATT + 2)]).abs() < 1e-15);
+                assert!((p[(CLONE + 1, ATT + 2)] - p[(ATT + 2, ATT + 2)]).abs() < 1e-15);
+            }
+        }
+    }
+    assert_eq!(ekf.stats().segments_started, 1);
+    assert_eq!(ekf.stats().hold.accepted, 999);
+    (sigma_start.unwrap(), ekf.covariance()[(ATT + 2, ATT + 2)].sqrt())
+}
+
+#[test]
+fn the_clone_hold_keeps_the_start_uncertainty_the_chapter_hold_forgets_it() {
+    // Holding the heading to its own start value cannot tell the true heading better than
+    // it was known at the start: the clone model keeps σ near the start σ, the chapter's
+    // model (hold treated as exact) shrinks it far below — overconfidence.
+    let (s0, s_chapter) = hold_run(JunctionModel::Chapter);
+    let (c0, s_clone) = hold_run(JunctionModel::Clone);
+    assert!((s0 - c0).abs() < 1e-12);
+    assert!(s_chapter < 0.2 * s0, "chapter {s_chapter} vs start {s0}");
+    assert!(
+        s_clone > 0.9 * c0 && s_clone < 1.1 * c0,
+        "clone {s_clone} vs start {c0}"
+    );
+}
+
+#[test]
+fn freeze_thaw_is_bit_identical() {
+    let mut nav = level_north(1.0);
+    let mut a = Ekf::new(FilterConfig::default(), &run_config(), &nav).unwrap();
+    let mut d = [0.0f64; 2];
+    let step = |ekf: &mut Ekf, nav: &mut NavState, d: &mut [f64; 2]| {
+        idle(ekf, nav, 0.1);
+        d[0] += 0.101;
+        d[1] += 0.099;
+        ekf.update_nhc(nav);
+        ekf.update_odometer(nav, d);
+        ekf.update_junction_hold(nav, Phase::Straight { segment: 0 });
+        let c = ekf.feedback();
+        *nav = nav.corrected(&c);
+        ekf.close_epoch(nav)
+    };
+    for _ in 0..13 {
+        step(&mut a, &mut nav, &mut d);
+    }
+    let json = serde_json::to_string(&a.freeze()).unwrap();
+    let mut b = Ekf::thaw(serde_json::from_str(&json).unwrap()).unwrap();
+    let (mut nav_b, mut d_b) = (nav, d);
+    for _ in 0..20 {
+        let ra = step(&mut a, &mut nav, &mut d);
+        let rb = step(&mut b, &mut nav_b, &mut d_b);
+        assert_eq!(ra, rb);
+    }
+    assert_eq!(a.stats(), b.stats());
+}
+
+#[test]
+fn records_round_trip_exactly_through_bytes() {
+    let mut nav = moving_state();
+    let mut ekf = Ekf::new(FilterConfig::default(), &run_config(), &nav).unwrap();
+    idle(&mut ekf, &mut nav, 0.1);
+    ekf.update_nhc(&nav);
+    let c = ekf.feedback();
+    let rec = ekf.close_epoch(&nav.corrected(&c));
+    let mut bytes = Vec::new();
+    rec.encode(&mut bytes);
+    assert_eq!(bytes.len(), crate::record::RECORD_F64S * 8);
+    assert_eq!(EpochRecord::decode(&bytes), Some(rec.clone()));
+    assert_eq!(EpochRecord::decode(&bytes[1..]), None);
+    let row = rec.trajectory_row();
+    assert!((row.std_n - rec.p_post[(0, 0)].sqrt()).abs() == 0.0);
+    assert!((0.0..360.0).contains(&row.heading));
+}
+
+/// Timing of the per-sample cost (run with `--ignored --nocapture` in release).
+#[test]
+#[ignore]
+fn predict_cost_per_sample() {
+    let mut nav = moving_state();
+    let mut ekf = Ekf::new(FilterConfig::default(), &run_config(), &nav).unwrap();
+    let n = 400_000;
+    let t0 = std::time::Instant::now();
+    let dt = 0.0025;
+    for _ in 0..n {
+        nav.t_s += dt;
+        let inc = increment(nav.t_s, dt);
+        if ekf.predict(&nav, &inc) {
+            ekf.update_nhc(&nav);
+            let c = ekf.feedback();
+            ekf.close_epoch(&nav.corrected(&c));
+        }
+    }
+    let per = t0.elapsed().as_secs_f64() / n as f64 * 1e6;
+    eprintln!("{per:.3} µs per IMU sample (propagate_every 10, epoch 0.1 s, NHC each epoch)");
+}
+
+/// Horizontal error (m) of a row against the synthetic truth.
+pub(crate) fn horizontal_error(
+    spec: &crate::synthetic::StraightRun,
+    row: &pignav_core::runfolder::TrajectoryRow,
+) -> f64 {
+    let (lat, lon, h) = spec.position(row.t);
+    let grid = pignav_core::earth::LocalGrid::new(lat, lon, h);
+    let ned = grid.to_ned(row.lat.to_radians(), row.lon.to_radians(), row.h);
+    ned.x.hypot(ned.y)
+}
+
+#[test]
+fn offline_driver_tracks_an_exact_straight_run() {
+    let dir = tempfile::tempdir().unwrap();
+    let spec = crate::synthetic::StraightRun {
+        wheel_scales: vec![0.004, 0.004],
+        ..Default::default()
+    };
+    spec.write(dir.path()).unwrap();
+    let run = pignav_core::runfolder::RunFolder::open(dir.path()).unwrap();
+    let res = run_offline(&run, &FilterConfig::default(), None).unwrap();
+    let n = res.rows.len() as f64;
+    assert!((n - spec.duration_s() / 0.1).abs() <= 1.0, "{n} rows");
+    assert!(res.rows.windows(2).all(|w| w[1].t > w[0].t));
+    let before_end = res.rows.iter().rev().nth(10).unwrap();
+    let last = res.rows.last().unwrap();
+    let e_before = horizontal_error(&spec, before_end);
+    let e_last = horizontal_error(&spec, last);
+    eprintln!(
+        "offline: error 1 s before the end {e_before:.4} m, at the end {e_last:.4} m, {:?}",
+        res.summary
+    );
+    // Both wheels read 0.4 % long over ~61 m: at most ≈ 0.25 m of along-track error.
+    assert!(e_before < 0.3, "{e_before}");
+    assert!(e_last < 0.06, "{e_last}");
+    assert!(res.summary.end_used);
+    assert_eq!(res.references.len(), 2);
+    assert_eq!(res.summary.filter.odometer.rejected, 0);
+    assert!(res.summary.filter.zupt.accepted >= 190);
+}
+
+#[test]
+fn a_bad_imu_value_is_an_error_naming_file_line_and_field() {
+    let dir = tempfile::tempdir().unwrap();
+    let spec = crate::synthetic::StraightRun {
+        cruise_s: 1.0,
+        ..Default::default()
+    };
+    spec.write(dir.path()).unwrap();
+    let imu = dir.path().join("imu.csv");
+    let text = std::fs::read_to_string(&imu).unwrap();
+    let mut lines: Vec<String> = text.lines().map(str::to_owned).collect();
+    let mut fields: Vec<String> = lines[5].split(',').map(str::to_owned).collect();
+    fields[1] = "abc".into();
+    lines[5] = fields.join(",");
+    std::fs::write(&imu, lines.join("\n") + "\n").unwrap();
+    let run = pignav_core::runfolder::RunFolder::open(dir.path()).unwrap();
+    let e = run_offline(&run, &FilterConfig::default(), None)
+        .unwrap_err()
+        .to_string();
+    assert!(e.ends_with("imu.csv:6: field 'gx': not a number: 'abc'"), "{e}");
+}
