@@ -39,7 +39,17 @@ impl fmt::Display for InputError {
         if let Some(field) = &self.field {
             write!(f, ": field '{field}'")?;
         }
-        write!(f, ": {}", self.message)
+        // Control characters quoted from the input (a lone CR, a NUL) would break the
+        // one-line error on a terminal: escape them.
+        f.write_str(": ")?;
+        for c in self.message.chars() {
+            if c.is_control() {
+                write!(f, "{}", c.escape_default())?;
+            } else {
+                write!(f, "{c}")?;
+            }
+        }
+        Ok(())
     }
 }
 

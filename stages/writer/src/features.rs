@@ -70,7 +70,7 @@ pub fn interpolate_track(track: &Path, times: &[f64]) -> Result<Vec<Option<Traje
     Ok(out)
 }
 
-fn lerp_row(a: &TrajectoryRow, b: &TrajectoryRow, t: f64) -> TrajectoryRow {
+pub(crate) fn lerp_row(a: &TrajectoryRow, b: &TrajectoryRow, t: f64) -> TrajectoryRow {
     let w = if b.t > a.t { (t - a.t) / (b.t - a.t) } else { 0.0 };
     let l = |x: f64, y: f64| x + (y - x) * w;
     // Heading interpolates across north through the short way round.

@@ -2,14 +2,23 @@
 //!
 //! Consumes the forward (`trajectory.csv`) and smoothed (`smoothed.csv`) navigation epochs
 //! and the detected junctions as they arrive; at the end positions the inspection
-//! findings on the best track and writes `features.csv` and `centreline.geojson`. Every
-//! file is written under a temporary name and renamed when complete.
+//! findings on the best track and writes `features.csv` and `centreline.geojson`, the pipe
+//! tally `tally.csv` (module `tally`) and the recording `run.mcap` (module `recording`). Every
+//! file but `run.mcap` is written under a temporary name and renamed when complete.
 
 mod features;
 mod geojson;
+mod recording;
+mod tally;
 
 pub use features::{interpolate_track, position_features, LogDistanceClock};
 pub use geojson::write_centreline;
+pub use recording::{
+    topics, BiasSnapshot, Innovation, JunctionState, McapConfig, McapError, McapRecorder, McapSummary, Track,
+};
+pub use tally::{
+    build_tally, tally_for_result, welds_from_junctions, write_tally, TallyConfig, TallySummary, Weld,
+};
 
 use pignav_core::runfolder::{names, CsvRecord, CsvWriter, JunctionRow, TrajectoryRow};
 use std::io;
@@ -22,6 +31,7 @@ pub struct ResultWriter {
     trajectory: CsvWriter,
     smoothed: Option<CsvWriter>,
     junctions: CsvWriter,
+    recording: Option<McapRecorder>,
     counts: WriterCounts,
 }
 
@@ -31,6 +41,8 @@ pub struct WriterCounts {
     pub trajectory: u64,
     pub smoothed: u64,
     pub junctions: u64,
+    /// Messages in `run.mcap` (0 without a recording).
+    pub mcap_messages: u64,
 }
 
 impl ResultWriter {
@@ -50,8 +62,21 @@ impl ResultWriter {
             trajectory: CsvWriter::create(&dir.join(names::TRAJECTORY), TrajectoryRow::HEADER)?,
             smoothed,
             junctions: CsvWriter::create(&dir.join(names::JUNCTIONS), JunctionRow::HEADER)?,
+            recording: None,
             counts: WriterCounts::default(),
         })
+    }
+
+    /// Also records every forward/smoothed row and junction into `recorder` (`run.mcap`);
+    /// the other streams (raw inputs, live track, biases, ...) go through
+    /// [`ResultWriter::recording`].
+    pub fn with_recording(mut self, recorder: McapRecorder) -> Self {
+        self.recording = Some(recorder);
+        self
+    }
+
+    pub fn recording(&mut self) -> Option<&mut McapRecorder> {
+        self.recording.as_mut()
     }
 
     pub fn dir(&self) -> &Path {
@@ -59,6 +84,9 @@ impl ResultWriter {
     }
 
     pub fn on_forward(&mut self, row: &TrajectoryRow) -> io::Result<()> {
+        if let Some(r) = &mut self.recording {
+            r.record_track(Track::Forward, row).map_err(io::Error::other)?;
+        }
         self.counts.trajectory += 1;
         self.trajectory.write(row)
     }
@@ -66,6 +94,9 @@ impl ResultWriter {
     pub fn on_smoothed(&mut self, row: &TrajectoryRow) -> io::Result<()> {
         match &mut self.smoothed {
             Some(w) => {
+                if let Some(r) = &mut self.recording {
+                    r.record_track(Track::Smoothed, row).map_err(io::Error::other)?;
+                }
                 self.counts.smoothed += 1;
                 w.write(row)
             }
@@ -74,12 +105,19 @@ impl ResultWriter {
     }
 
     pub fn on_junction(&mut self, row: &JunctionRow) -> io::Result<()> {
+        if let Some(r) = &mut self.recording {
+            r.record_junction(row).map_err(io::Error::other)?;
+        }
         self.counts.junctions += 1;
         self.junctions.write(row)
     }
 
-    /// Closes the streamed files (renaming them into place) and returns the counts.
-    pub fn finish(self) -> io::Result<WriterCounts> {
+    /// Closes the streamed files (renaming them into place; `run.mcap` gets its summary
+    /// and footer) and returns the counts.
+    pub fn finish(mut self) -> io::Result<WriterCounts> {
+        if let Some(r) = self.recording.take() {
+            self.counts.mcap_messages = r.finish().map_err(io::Error::other)?.messages;
+        }
         self.trajectory.finish()?;
         if let Some(s) = self.smoothed {
             s.finish()?;

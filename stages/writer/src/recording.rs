@@ -1,0 +1,651 @@
+//! `run.mcap`: the whole run as one MCAP recording for Foxglove.
+//!
+//! Consumes, as they arrive: the raw inputs (IMU increments, odometer readings, AGM
+//! passages), the live (mechanization), forward (EKF) and smoothed (RTS) states, filter
+//! biases and innovations, junction-detector state, detected junctions, positioned
+//! findings, the centreline and latency snapshots. Emits one MCAP file whose channels are
+//! listed in [`topics`].
+//!
+//! Tracks and AGMs use Foxglove's built-in `foxglove.LocationFix` (protobuf), so the Map
+//! panel draws them; the centreline is a `foxglove.GeoJSON`. Everything else is JSON with a
+//! JSON-schema (`pignav.*`), so the Plot panel can address every field by name.
+//!
+//! Determinism: a message's log time (and publish time) is its acquisition time `t` in ns;
+//! no wall clock is read. Chunks are closed every `flush_every_s` of acquisition time (and
+//! whenever `chunk_size_bytes` fills), so the byte stream depends on the data alone, and a
+//! writer killed mid-run leaves a file that a linear reader reads up to its last closed
+//! chunk (`mcap recover` rebuilds the index). The file is written in place (not renamed at
+//! the end) precisely so that partial recordings survive.
+//!
+//! A write error inside the Foxglove sink is not returned by the logging call; it surfaces
+//! at the next chunk flush or at [`McapRecorder::finish`].
+
+use foxglove::messages::{location_fix::PositionCovarianceType, GeoJson, LocationFix, Timestamp};
+use foxglove::{
+    Channel, ChannelBuilder, Context, McapCompression, McapWriteOptions, McapWriter, McapWriterHandle,
+    PartialMetadata, RawChannel, Schema,
+};
+use pignav_core::imu::ImuIncrement;
+use pignav_core::runfolder::{AgmRecord, FeatureOut, JunctionRow, OdometerRecord, TrajectoryRow};
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+/// Channel topics of `run.mcap`.
+pub mod topics {
+    pub const IMU: &str = "/imu";
+    pub const ODOMETER: &str = "/odometer";
+    pub const AGM: &str = "/agm";
+    pub const LIVE_FIX: &str = "/live/fix";
+    pub const LIVE_STATE: &str = "/live/state";
+    pub const FORWARD_FIX: &str = "/forward/fix";
+    pub const FORWARD_STATE: &str = "/forward/state";
+    pub const SMOOTHED_FIX: &str = "/smoothed/fix";
+    pub const SMOOTHED_STATE: &str = "/smoothed/state";
+    pub const BIASES: &str = "/filter/biases";
+    pub const INNOVATIONS: &str = "/filter/innovations";
+    pub const JUNCTION_STATE: &str = "/junction/state";
+    pub const JUNCTIONS: &str = "/junctions";
+    pub const FINDINGS: &str = "/findings";
+    pub const FINDINGS_FIX: &str = "/findings/fix";
+    pub const CENTRELINE: &str = "/centreline";
+    pub const LATENCY: &str = "/latency";
+}
+
+/// Which navigation solution a track row belongs to.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Track {
+    /// Free-running strapdown mechanization (before filter corrections are fed back).
+    Live,
+    /// Forward (real-time) EKF solution.
+    Forward,
+    /// RTS-smoothed solution.
+    Smoothed,
+}
+
+/// MCAP recording options (pignav.toml `[writer.mcap]`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct McapConfig {
+    /// "zstd" (default), "lz4" or "none".
+    pub compression: String,
+    /// Uncompressed chunk size that closes a chunk (bytes). Default 1 MiB.
+    pub chunk_size_bytes: u64,
+    /// A chunk is also closed, and the file flushed, every this many seconds of
+    /// acquisition time: the most a killed run can lose. Default 10 s.
+    pub flush_every_s: f64,
+}
+
+impl Default for McapConfig {
+    fn default() -> Self {
+        Self {
+            compression: "zstd".into(),
+            chunk_size_bytes: 1 << 20,
+            flush_every_s: 10.0,
+        }
+    }
+}
+
+/// Errors of the MCAP recorder.
+#[derive(Debug, thiserror::Error)]
+pub enum McapError {
+    #[error("{path}: {message}")]
+    Io { path: PathBuf, message: String },
+    #[error("mcap config: {0}")]
+    Config(String),
+}
+
+/// Filter bias estimate at `t` (`/filter/biases`).
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct BiasSnapshot {
+    pub t: f64,
+    pub gyro_rad_s: [f64; 3],
+    pub accel_mps2: [f64; 3],
+    /// 1-sigma of the gyro biases.
+    pub gyro_std_rad_s: [f64; 3],
+    /// 1-sigma of the accelerometer biases.
+    pub accel_std_mps2: [f64; 3],
+    /// Estimated scale factor error per odometer wheel (relative).
+    pub odometer_scale: Vec<f64>,
+}
+
+/// One measurement update (`/filter/innovations`).
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct Innovation {
+    pub t: f64,
+    /// Measurement kind: "zupt", "nhc", "odometer", "agm", "hold", ...
+    pub kind: String,
+    /// Innovation vector (measurement minus prediction), measurement units.
+    pub residual: Vec<f64>,
+    /// 1-sigma of each innovation component (sqrt of the diagonal of S).
+    pub std: Vec<f64>,
+    /// Normalised innovation squared, when computed.
+    pub nis: Option<f64>,
+    pub accepted: bool,
+}
+
+/// Junction detector state at `t` (`/junction/state`).
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct JunctionState {
+    pub t: f64,
+    /// The detector's test statistic.
+    pub statistic: f64,
+    /// Its detection threshold.
+    pub threshold: f64,
+    pub in_junction: bool,
+}
+
+const JSON: &str = "json";
+const JSONSCHEMA: &str = "jsonschema";
+
+fn vec3_schema() -> serde_json::Value {
+    serde_json::json!({"type": "array", "items": {"type": "number"}, "minItems": 3, "maxItems": 3})
+}
+
+fn object_schema(title: &str, props: serde_json::Value) -> Vec<u8> {
+    serde_json::json!({"title": title, "type": "object", "properties": props})
+        .to_string()
+        .into_bytes()
+}
+
+fn json_schemas() -> BTreeMap<&'static str, (&'static str, Vec<u8>)> {
+    use serde_json::json;
+    let num = json!({"type": "number"});
+    let v3 = vec3_schema();
+    let nums = json!({"type": "array", "items": {"type": "number"}});
+    let state = json!({
+        "t": num, "distance": num, "lat": num, "lon": num, "h": num,
+        "vn": num, "ve": num, "vd": num,
+        "roll": num, "pitch": num, "heading": num,
+        "std_n": num, "std_e": num, "std_d": num,
+    });
+    let mut m = BTreeMap::new();
+    m.insert(
+        topics::IMU,
+        (
+            "pignav.ImuIncrement",
+            object_schema(
+                "pignav.ImuIncrement",
+                json!({"t": num, "dt": num, "dtheta_rad": v3, "dv_mps": v3}),
+            ),
+        ),
+    );
+    m.insert(
+        topics::ODOMETER,
+        (
+            "pignav.Odometer",
+            object_schema("pignav.Odometer", json!({"t": num, "d": nums})),
+        ),
+    );
+    for topic in [topics::LIVE_STATE, topics::FORWARD_STATE, topics::SMOOTHED_STATE] {
+        m.insert(
+            topic,
+            ("pignav.NavState", object_schema("pignav.NavState", state.clone())),
+        );
+    }
+    m.insert(
+        topics::BIASES,
+        (
+            "pignav.Biases",
+            object_schema(
+                "pignav.Biases",
+                json!({"t": num, "gyro_rad_s": v3, "accel_mps2": v3, "gyro_std_rad_s": v3,
+                       "accel_std_mps2": v3, "odometer_scale": nums}),
+            ),
+        ),
+    );
+    m.insert(
+        topics::INNOVATIONS,
+        (
+            "pignav.Innovation",
+            object_schema(
+                "pignav.Innovation",
+                json!({"t": num, "kind": {"type": "string"}, "residual": nums, "std": nums,
+                       "nis": {"type": ["number", "null"]}, "accepted": {"type": "boolean"}}),
+            ),
+        ),
+    );
+    m.insert(
+        topics::JUNCTION_STATE,
+        (
+            "pignav.JunctionState",
+            object_schema(
+                "pignav.JunctionState",
+                json!({"t": num, "statistic": num, "threshold": num, "in_junction": {"type": "boolean"}}),
+            ),
+        ),
+    );
+    m.insert(
+        topics::JUNCTIONS,
+        (
+            "pignav.Junction",
+            object_schema(
+                "pignav.Junction",
+                json!({"t_start": num, "t_end": num, "distance_start": num, "distance_end": num,
+                       "heading_change": num, "pitch_change": num}),
+            ),
+        ),
+    );
+    let text = json!({"type": "string"});
+    m.insert(
+        topics::FINDINGS,
+        (
+            "pignav.Finding",
+            object_schema(
+                "pignav.Finding",
+                json!({"distance": num, "id": text, "kind": text, "clock": text, "t": num,
+                       "lat": num, "lon": num, "h": num, "std_h": num}),
+            ),
+        ),
+    );
+    m.insert(
+        topics::LATENCY,
+        (
+            "pignav.LatencySnapshot",
+            object_schema(
+                "pignav.LatencySnapshot",
+                json!({"t": num, "stages": {"type": "object"}}),
+            ),
+        ),
+    );
+    m
+}
+
+struct Channels {
+    fixes: BTreeMap<&'static str, Channel<LocationFix>>,
+    centreline: Channel<GeoJson>,
+    json: BTreeMap<&'static str, Arc<RawChannel>>,
+}
+
+impl Channels {
+    fn new(ctx: &Arc<Context>) -> Result<Self, McapError> {
+        let mut fixes = BTreeMap::new();
+        for topic in [
+            topics::AGM,
+            topics::LIVE_FIX,
+            topics::FORWARD_FIX,
+            topics::SMOOTHED_FIX,
+            topics::FINDINGS_FIX,
+        ] {
+            fixes.insert(
+                topic,
+                ChannelBuilder::new(topic).context(ctx).build::<LocationFix>(),
+            );
+        }
+        let centreline = ChannelBuilder::new(topics::CENTRELINE)
+            .context(ctx)
+            .build::<GeoJson>();
+        let mut json = BTreeMap::new();
+        for (topic, (name, data)) in json_schemas() {
+            let ch = ChannelBuilder::new(topic)
+                .context(ctx)
+                .message_encoding(JSON)
+                .schema(Schema::new(name, JSONSCHEMA, data))
+                .build_raw()
+                .map_err(|e| McapError::Config(format!("channel {topic}: {e}")))?;
+            json.insert(topic, ch);
+        }
+        Ok(Self {
+            fixes,
+            centreline,
+            json,
+        })
+    }
+}
+
+/// Acquisition time (s) as MCAP log time (ns); `None` if it cannot be one.
+fn log_time_ns(t_s: f64) -> Option<u64> {
+    let ns = (t_s * 1e9).round();
+    (ns.is_finite() && ns >= 0.0 && ns < u64::MAX as f64).then_some(ns as u64)
+}
+
+fn timestamp(ns: u64) -> Timestamp {
+    Timestamp::new((ns / 1_000_000_000) as u32, (ns % 1_000_000_000) as u32)
+}
+
+/// A `LocationFix` with a diagonal ENU covariance from NED 1-sigmas.
+fn fix(ns: u64, frame: &str, lat: f64, lon: f64, h: f64, std_ned: Option<[f64; 3]>) -> LocationFix {
+    let (cov, kind) = match std_ned {
+        Some([n, e, d]) => (
+            // LocationFix covariance is ENU row-major.
+            vec![e * e, 0.0, 0.0, 0.0, n * n, 0.0, 0.0, 0.0, d * d],
+            PositionCovarianceType::DiagonalKnown as i32,
+        ),
+        None => (vec![0.0; 9], PositionCovarianceType::Unknown as i32),
+    };
+    LocationFix {
+        timestamp: Some(timestamp(ns)),
+        frame_id: frame.to_string(),
+        latitude: lat,
+        longitude: lon,
+        altitude: h,
+        position_covariance: cov,
+        position_covariance_type: kind,
+        ..Default::default()
+    }
+}
+
+/// Streams a run into `run.mcap`.
+pub struct McapRecorder {
+    path: PathBuf,
+    // Channels and the sinks live in this context; it must outlive them.
+    #[cfg_attr(not(feature = "live"), allow(dead_code))]
+    ctx: Arc<Context>,
+    #[cfg(feature = "live")]
+    live: Option<foxglove::WebSocketServerHandle>,
+    handle: Option<McapWriterHandle<BufWriter<File>>>,
+    channels: Channels,
+    flush_every_ns: u64,
+    next_flush_ns: Option<u64>,
+    first_ns: Option<u64>,
+    counts: BTreeMap<&'static str, u64>,
+    messages: u64,
+    durable_messages: u64,
+    skipped_bad_time: u64,
+}
+
+impl std::fmt::Debug for McapRecorder {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("McapRecorder")
+            .field("path", &self.path)
+            .field("messages", &self.messages)
+            .finish_non_exhaustive()
+    }
+}
+
+/// What a finished recording holds.
+#[derive(Debug, Clone, PartialEq, Eq, Default)]
+pub struct McapSummary {
+    /// Messages per topic.
+    pub counts: BTreeMap<String, u64>,
+    pub messages: u64,
+    /// Messages dropped because their time was negative or not finite.
+    pub skipped_bad_time: u64,
+}
+
+impl McapRecorder {
+    /// Creates (truncates) `path` with the default [`McapConfig`].
+    pub fn create(path: &Path) -> Result<Self, McapError> {
+        Self::create_with(path, &McapConfig::default())
+    }
+
+    pub fn create_with(path: &Path, config: &McapConfig) -> Result<Self, McapError> {
+        let compression = match config.compression.as_str() {
+            "zstd" => Some(McapCompression::Zstd),
+            "lz4" => Some(McapCompression::Lz4),
+            "none" => None,
+            other => {
+                return Err(McapError::Config(format!(
+                    "compression '{other}': expected zstd, lz4 or none"
+                )))
+            }
+        };
+        if !(config.flush_every_s > 0.0 && config.flush_every_s.is_finite()) {
+            return Err(McapError::Config(format!(
+                "flush_every_s {} must be positive",
+                config.flush_every_s
+            )));
+        }
+        let io = |e: &dyn std::fmt::Display| McapError::Io {
+            path: path.to_path_buf(),
+            message: e.to_string(),
+        };
+        let file = File::create(path).map_err(|e| io(&e))?;
+        // A private context: the recorder's channels reach this file only, and two
+        // recorders in one process do not see each other's messages.
+        let ctx = Context::new();
+        let options = McapWriteOptions::new()
+            .compression(compression)
+            .chunk_size(Some(config.chunk_size_bytes.max(1024)));
+        let handle = McapWriter::with_options(options)
+            .context(&ctx)
+            .create(BufWriter::with_capacity(1 << 16, file))
+            .map_err(|e| io(&e))?;
+        let channels = Channels::new(&ctx)?;
+        Ok(Self {
+            path: path.to_path_buf(),
+            ctx,
+            #[cfg(feature = "live")]
+            live: None,
+            handle: Some(handle),
+            channels,
+            flush_every_ns: (config.flush_every_s * 1e9) as u64,
+            next_flush_ns: None,
+            first_ns: None,
+            counts: BTreeMap::new(),
+            messages: 0,
+            durable_messages: 0,
+            skipped_bad_time: 0,
+        })
+    }
+
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// Serves every channel of this recording live to Foxglove over WebSocket at
+    /// `host:port` (port 0: any free one); returns the bound port. Message times are
+    /// acquisition times, as in the file. Stopped by [`McapRecorder::finish`].
+    #[cfg(feature = "live")]
+    pub fn serve_live(&mut self, host: &str, port: u16) -> Result<u16, McapError> {
+        let server = foxglove::WebSocketServer::new()
+            .name("pignav")
+            .bind(host, port)
+            .context(&self.ctx)
+            .start_blocking()
+            .map_err(|e| McapError::Config(format!("live server on {host}:{port}: {e}")))?;
+        let bound = server.port();
+        self.live = Some(server);
+        Ok(bound)
+    }
+
+    /// Messages logged so far.
+    pub fn messages(&self) -> u64 {
+        self.messages
+    }
+
+    /// Messages known to be on disk in closed chunks (a killed writer keeps these).
+    pub fn durable_messages(&self) -> u64 {
+        self.durable_messages
+    }
+
+    /// Validates `t_s` and counts the message; `None` (counted) for a time MCAP cannot hold.
+    fn admit(&mut self, topic: &'static str, t_s: f64) -> Option<u64> {
+        let Some(ns) = log_time_ns(t_s) else {
+            if self.skipped_bad_time == 0 {
+                tracing::warn!(
+                    "run.mcap: message on {topic} at t = {t_s} s dropped (negative or not finite)"
+                );
+            }
+            self.skipped_bad_time += 1;
+            return None;
+        };
+        self.first_ns.get_or_insert(ns);
+        *self.counts.entry(topic).or_insert(0) += 1;
+        self.messages += 1;
+        Some(ns)
+    }
+
+    /// Closes the chunk once per `flush_every_s` of acquisition time.
+    fn maybe_flush(&mut self, ns: u64) -> Result<(), McapError> {
+        let next = *self
+            .next_flush_ns
+            .get_or_insert(ns.saturating_add(self.flush_every_ns));
+        if ns >= next {
+            self.flush()?;
+            self.next_flush_ns = Some(ns.saturating_add(self.flush_every_ns));
+        }
+        Ok(())
+    }
+
+    /// Closes the current chunk and flushes the file.
+    pub fn flush(&mut self) -> Result<(), McapError> {
+        if let Some(h) = &self.handle {
+            h.flush().map_err(|e| McapError::Io {
+                path: self.path.clone(),
+                message: e.to_string(),
+            })?;
+        }
+        self.durable_messages = self.messages;
+        Ok(())
+    }
+
+    fn log_json<T: Serialize>(&mut self, topic: &'static str, t_s: f64, msg: &T) -> Result<(), McapError> {
+        let Some(ns) = self.admit(topic, t_s) else {
+            return Ok(());
+        };
+        let bytes = serde_json::to_vec(msg).map_err(|e| McapError::Config(format!("{topic}: {e}")))?;
+        if let Some(ch) = self.channels.json.get(topic) {
+            ch.log_with_meta(&bytes, PartialMetadata::with_log_time(ns));
+        }
+        self.maybe_flush(ns)
+    }
+
+    fn log_fix(
+        &mut self,
+        topic: &'static str,
+        t_s: f64,
+        make: impl FnOnce(u64) -> LocationFix,
+    ) -> Result<(), McapError> {
+        let Some(ns) = self.admit(topic, t_s) else {
+            return Ok(());
+        };
+        if let Some(ch) = self.channels.fixes.get(topic) {
+            ch.log_with_meta(&make(ns), PartialMetadata::with_log_time(ns));
+        }
+        self.maybe_flush(ns)
+    }
+
+    pub fn record_imu(&mut self, inc: &ImuIncrement) -> Result<(), McapError> {
+        let (a, b) = (&inc.dtheta_rad, &inc.dv_mps);
+        let msg = serde_json::json!({
+            "t": inc.t_s, "dt": inc.dt_s,
+            "dtheta_rad": [a.x, a.y, a.z], "dv_mps": [b.x, b.y, b.z],
+        });
+        self.log_json(topics::IMU, inc.t_s, &msg)
+    }
+
+    pub fn record_odometer(&mut self, rec: &OdometerRecord) -> Result<(), McapError> {
+        let msg = serde_json::json!({"t": rec.t, "d": rec.distances()});
+        self.log_json(topics::ODOMETER, rec.t, &msg)
+    }
+
+    /// An AGM passage as a `LocationFix` whose frame is the marker id.
+    pub fn record_agm(&mut self, agm: &AgmRecord) -> Result<(), McapError> {
+        self.log_fix(topics::AGM, agm.t, |ns| {
+            fix(ns, &agm.id, agm.lat, agm.lon, agm.h, None)
+        })
+    }
+
+    /// One epoch of a track: a `LocationFix` (with heading and ENU velocity) on
+    /// `/<track>/fix` and the full state as JSON on `/<track>/state`.
+    pub fn record_track(&mut self, track: Track, row: &TrajectoryRow) -> Result<(), McapError> {
+        let (fix_topic, state_topic, frame) = match track {
+            Track::Live => (topics::LIVE_FIX, topics::LIVE_STATE, "live"),
+            Track::Forward => (topics::FORWARD_FIX, topics::FORWARD_STATE, "forward"),
+            Track::Smoothed => (topics::SMOOTHED_FIX, topics::SMOOTHED_STATE, "smoothed"),
+        };
+        self.log_fix(fix_topic, row.t, |ns| {
+            let mut f = fix(
+                ns,
+                frame,
+                row.lat,
+                row.lon,
+                row.h,
+                Some([row.std_n, row.std_e, row.std_d]),
+            );
+            f.heading = Some(row.heading.to_radians());
+            f.velocity = Some(foxglove::messages::Vector3 {
+                x: row.ve,
+                y: row.vn,
+                z: -row.vd,
+            });
+            f
+        })?;
+        let msg = serde_json::json!({
+            "t": row.t, "distance": row.distance, "lat": row.lat, "lon": row.lon, "h": row.h,
+            "vn": row.vn, "ve": row.ve, "vd": row.vd,
+            "roll": row.roll, "pitch": row.pitch, "heading": row.heading,
+            "std_n": row.std_n, "std_e": row.std_e, "std_d": row.std_d,
+        });
+        self.log_json(state_topic, row.t, &msg)
+    }
+
+    pub fn record_biases(&mut self, b: &BiasSnapshot) -> Result<(), McapError> {
+        self.log_json(topics::BIASES, b.t, b)
+    }
+
+    pub fn record_innovation(&mut self, i: &Innovation) -> Result<(), McapError> {
+        self.log_json(topics::INNOVATIONS, i.t, i)
+    }
+
+    pub fn record_junction_state(&mut self, s: &JunctionState) -> Result<(), McapError> {
+        self.log_json(topics::JUNCTION_STATE, s.t, s)
+    }
+
+    /// A detected junction, logged at its start time.
+    pub fn record_junction(&mut self, j: &JunctionRow) -> Result<(), McapError> {
+        let msg = serde_json::json!({
+            "t_start": j.t_start, "t_end": j.t_end,
+            "distance_start": j.distance_start, "distance_end": j.distance_end,
+            "heading_change": j.heading_change, "pitch_change": j.pitch_change,
+        });
+        self.log_json(topics::JUNCTIONS, j.t_start, &msg)
+    }
+
+    /// A positioned finding: JSON on `/findings`, a `LocationFix` on `/findings/fix`.
+    pub fn record_feature(&mut self, f: &FeatureOut) -> Result<(), McapError> {
+        let msg = serde_json::json!({
+            "distance": f.distance, "id": f.id, "kind": f.kind, "clock": f.clock,
+            "t": f.t, "lat": f.lat, "lon": f.lon, "h": f.h, "std_h": f.std_h,
+        });
+        self.log_json(topics::FINDINGS, f.t, &msg)?;
+        let std_axis = f.std_h / std::f64::consts::SQRT_2;
+        self.log_fix(topics::FINDINGS_FIX, f.t, |ns| {
+            fix(ns, &f.id, f.lat, f.lon, f.h, Some([std_axis, std_axis, 0.0]))
+        })
+    }
+
+    /// The centreline GeoJSON, logged at the recording's first time so that Foxglove's Map
+    /// panel shows it over the whole run (0 if nothing was recorded yet).
+    pub fn record_centreline(&mut self, geojson: &str) -> Result<(), McapError> {
+        let t_s = self.first_ns.unwrap_or(0) as f64 * 1e-9;
+        let Some(ns) = self.admit(topics::CENTRELINE, t_s) else {
+            return Ok(());
+        };
+        let msg = GeoJson {
+            geojson: geojson.to_string(),
+        };
+        self.channels
+            .centreline
+            .log_with_meta(&msg, PartialMetadata::with_log_time(ns));
+        Ok(())
+    }
+
+    /// A latency snapshot (any JSON object, e.g. per-stage percentiles) at `t_s`.
+    pub fn record_latency(&mut self, t_s: f64, snapshot: &serde_json::Value) -> Result<(), McapError> {
+        self.log_json(topics::LATENCY, t_s, snapshot)
+    }
+
+    /// Writes the summary section and footer, closes the file.
+    pub fn finish(mut self) -> Result<McapSummary, McapError> {
+        #[cfg(feature = "live")]
+        if let Some(server) = self.live.take() {
+            server.stop().wait_blocking();
+        }
+        if let Some(h) = self.handle.take() {
+            h.close().map_err(|e| McapError::Io {
+                path: self.path.clone(),
+                message: e.to_string(),
+            })?;
+        }
+        Ok(McapSummary {
+            counts: self.counts.iter().map(|(k, v)| (k.to_string(), *v)).collect(),
+            messages: self.messages,
+            skipped_bad_time: self.skipped_bad_time,
+        })
+    }
+}
