@@ -1,7 +1,9 @@
 //! `pignav`: the command line. It only wires the stages and tools together; each
 //! subcommand's work lives in its crate.
 
+mod config;
 mod run;
+mod stages;
 
 use anyhow::Result;
 use clap::{Parser, Subcommand, ValueEnum};
@@ -38,6 +40,9 @@ enum Command {
     },
     /// Run the navigation pipeline on a run folder.
     Run(run::RunArgs),
+    /// One stage of the pipeline as its own process (started by `pignav run`).
+    #[command(hide = true)]
+    Stage(run::StageArgs),
     /// Write a simulated run folder with truth.
     Simulate {
         /// Built-in scenario name (corridor, pipeline, static) or a scenario TOML file.
@@ -105,6 +110,9 @@ fn init_logging(quiet: bool) {
 fn main() -> ExitCode {
     let cli = Cli::parse();
     init_logging(cli.quiet);
+    if let Command::Stage(args) = &cli.command {
+        return ExitCode::from(run::stage(args).clamp(0, 255) as u8);
+    }
     match dispatch(cli) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
@@ -121,7 +129,8 @@ fn main() -> ExitCode {
 fn dispatch(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Demo { scenario, seed, keep } => run::demo(&scenario, seed, keep.as_deref(), cli.quiet),
-        Command::Run(args) => run::run(&args, cli.quiet).map(|_| ()),
+        Command::Run(args) => run::run(&args, cli.quiet),
+        Command::Stage(_) => unreachable!("handled in main"),
         Command::Simulate { scenario, out, seed } => {
             let s = pignav_sim::load_scenario(&scenario)?;
             let summary = pignav_sim::simulate(&s, seed, &out)?;

@@ -1,14 +1,241 @@
-//! `pignav run` and `pignav demo`.
-use anyhow::Result;
-use std::path::Path;
+//! `pignav run`, `pignav stage` and `pignav demo`: build the stage context and hand the
+//! declared topology to the engine, as threads or as one process per stage.
 
-#[derive(clap::Args, Debug)]
-pub struct RunArgs {}
+use crate::config::PignavConfig;
+use crate::stages::{make_logic, StageContext};
+use crate::{Mode, SmootherMode, Speed};
+use anyhow::{Context, Result};
+use pignav_core::runfolder::{names, RunFolder};
+use pignav_topology::latency::{table, write_summary};
+use pignav_topology::runner::{exit_code, run_stage_process, run_threads, RunOptions};
+use pignav_topology::supervisor::{supervise, RunEnd, StageCommand, SupervisorConfig};
+use pignav_topology::Topology;
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
 
-pub fn run(_args: &RunArgs, _quiet: bool) -> Result<()> {
-    anyhow::bail!("not wired yet")
+/// Flags shared by `run` and `stage` (a stage process gets the same ones).
+#[derive(clap::Args, Debug, Clone)]
+pub struct PipelineArgs {
+    /// Run folder (FORMATS.md).
+    #[arg(long)]
+    pub input: PathBuf,
+    /// Result folder.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Stage tunings (pignav.toml).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Topology file; default: the one shipped with the binary.
+    #[arg(long)]
+    pub topology: Option<PathBuf>,
+    /// Replay pace: max, realtime or a factor of wall-clock time.
+    #[arg(long, default_value = "max")]
+    pub speed: Speed,
+    #[arg(long, value_enum, default_value_t = SmootherMode::Full)]
+    pub smoother: SmootherMode,
+    /// Ablation: no junction-based azimuth/pitch holds.
+    #[arg(long)]
+    pub no_junctions: bool,
 }
 
-pub fn demo(_scenario: &str, _seed: u64, _keep: Option<&Path>, _quiet: bool) -> Result<()> {
-    anyhow::bail!("not wired yet")
+#[derive(clap::Args, Debug)]
+pub struct RunArgs {
+    #[command(flatten)]
+    pub pipeline: PipelineArgs,
+    #[arg(long, value_enum, default_value_t = Mode::Processes)]
+    pub mode: Mode,
+}
+
+#[derive(clap::Args, Debug)]
+pub struct StageArgs {
+    /// Stage name in the topology.
+    pub name: String,
+    #[arg(long)]
+    pub run_id: String,
+    #[command(flatten)]
+    pub pipeline: PipelineArgs,
+}
+
+fn topology(args: &PipelineArgs) -> Result<Topology> {
+    match &args.topology {
+        Some(p) => Topology::load(p),
+        None => Ok(Topology::default_pignav()),
+    }
+}
+
+/// The feedback delay the mechanization's correction input declares.
+fn feedback_delay(topo: &Topology) -> u64 {
+    topo.stages
+        .iter()
+        .flat_map(|s| s.inputs.iter())
+        .find_map(|i| i.feedback_delay_epochs)
+        .unwrap_or(0)
+}
+
+fn context(args: &PipelineArgs, topo: &Topology) -> Result<StageContext> {
+    let run = RunFolder::open(&args.input)?;
+    let config = PignavConfig::load(args.config.as_deref())?;
+    Ok(StageContext {
+        run,
+        out: args.out.clone(),
+        config,
+        speed: match args.speed {
+            Speed::Max => None,
+            Speed::Factor(f) => Some(f),
+        },
+        smoother: args.smoother,
+        junctions: !args.no_junctions,
+        delay_epochs: feedback_delay(topo),
+    })
+}
+
+fn stage_args(args: &PipelineArgs) -> Vec<String> {
+    let mut v = vec![
+        "--input".to_owned(),
+        args.input.display().to_string(),
+        "--out".to_owned(),
+        args.out.display().to_string(),
+        "--speed".to_owned(),
+        match args.speed {
+            Speed::Max => "max".to_owned(),
+            Speed::Factor(f) => f.to_string(),
+        },
+        "--smoother".to_owned(),
+        match args.smoother {
+            SmootherMode::None => "none",
+            SmootherMode::FixedLag => "fixed-lag",
+            SmootherMode::Full => "full",
+        }
+        .to_owned(),
+    ];
+    if let Some(c) = &args.config {
+        v.extend(["--config".to_owned(), c.display().to_string()]);
+    }
+    if let Some(t) = &args.topology {
+        v.extend(["--topology".to_owned(), t.display().to_string()]);
+    }
+    if args.no_junctions {
+        v.push("--no-junctions".to_owned());
+    }
+    v
+}
+
+/// A run id unique on this machine, so concurrent runs never share shared memory.
+fn run_id() -> String {
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.subsec_nanos())
+        .unwrap_or(0);
+    format!("r{}x{nanos:x}", std::process::id())
+}
+
+pub fn run(args: &RunArgs, quiet: bool) -> Result<()> {
+    let p = &args.pipeline;
+    let topo = topology(p)?;
+    let ctx = context(p, &topo)?;
+    std::fs::create_dir_all(&p.out).with_context(|| format!("{}: cannot create", p.out.display()))?;
+    let latency_dir = p.out.join(names::LATENCY_DIR);
+    std::fs::create_dir_all(&latency_dir)?;
+    let opts = RunOptions {
+        latency_dir: Some(latency_dir.clone()),
+        ..RunOptions::default()
+    };
+    let started = Instant::now();
+    match args.mode {
+        Mode::Threads => {
+            run_threads(&topo, &|spec| make_logic(spec, &ctx), &opts).map_err(|e| anyhow::anyhow!("{e}"))?;
+        }
+        Mode::Processes => {
+            let mut cmd = StageCommand::new(std::env::current_exe()?);
+            cmd.args.extend(stage_args(p));
+            let mut cfg = SupervisorConfig::new(&run_id(), cmd);
+            cfg.timeout = Duration::from_secs(24 * 3600);
+            let rep = supervise(&topo, &cfg)?;
+            match rep.end {
+                RunEnd::Completed => {}
+                RunEnd::Terminated => anyhow::bail!("run terminated by a signal"),
+                RunEnd::Failed(why) => anyhow::bail!("{why}"),
+            }
+        }
+    }
+    let wall = started.elapsed();
+    let names: Vec<&str> = topo.stages.iter().map(|s| s.name.as_str()).collect();
+    let rows = write_summary(&latency_dir, &names, &topo.sinks()).map_err(anyhow::Error::msg)?;
+    let imu_period_us = ctx.config.engine.epoch_s * 1e6;
+    let latency_table = table(&rows, imu_period_us);
+    if !quiet {
+        println!(
+            "{} → {} in {:.2} s ({:?} mode)",
+            p.input.display(),
+            p.out.display(),
+            wall.as_secs_f64(),
+            args.mode
+        );
+        print!("{latency_table}");
+    }
+    Ok(())
+}
+
+/// One stage as its own process (launched by the supervisor of `pignav run`).
+pub fn stage(args: &StageArgs) -> i32 {
+    let go = || -> Result<i32> {
+        let topo = topology(&args.pipeline)?;
+        let ctx = context(&args.pipeline, &topo)?;
+        let spec = topo
+            .stage(&args.name)
+            .ok_or_else(|| anyhow::anyhow!("topology: no stage '{}'", args.name))?;
+        let mut logic = make_logic(spec, &ctx)?;
+        let opts = RunOptions {
+            latency_dir: Some(args.pipeline.out.join(names::LATENCY_DIR)),
+            ..RunOptions::default()
+        };
+        let r = run_stage_process(&topo, &args.name, &args.run_id, logic.as_mut(), &opts);
+        if let Err(e) = &r {
+            if !e.is_shutdown() {
+                eprintln!("error: stage {}: {e}", args.name);
+            }
+        }
+        Ok(exit_code(&r))
+    };
+    match go() {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("error: stage {}: {e:#}", args.name);
+            1
+        }
+    }
+}
+
+pub fn demo(scenario: &str, seed: u64, keep: Option<&Path>, quiet: bool) -> Result<()> {
+    let tmp = tempfile::tempdir()?;
+    let base = keep.unwrap_or(tmp.path()).to_path_buf();
+    let run_dir = base.join("run");
+    let out_dir = base.join("out");
+    let sc = pignav_sim::load_scenario(scenario)?;
+    let summary = pignav_sim::simulate(&sc, seed, &run_dir)?;
+    if !quiet {
+        println!("simulated {scenario} (seed {seed}): {summary}");
+    }
+    let args = RunArgs {
+        pipeline: PipelineArgs {
+            input: run_dir.clone(),
+            out: out_dir.clone(),
+            config: None,
+            topology: None,
+            speed: Speed::Max,
+            smoother: SmootherMode::Full,
+            no_junctions: false,
+        },
+        mode: Mode::Processes,
+    };
+    run(&args, quiet)?;
+    let score = pignav_score::score(&out_dir, &run_dir)?;
+    score.write_json(&out_dir.join(names::SCORE))?;
+    if !quiet {
+        println!("{score}");
+        if keep.is_some() {
+            println!("run folder {}, results {}", run_dir.display(), out_dir.display());
+        }
+    }
+    Ok(())
 }

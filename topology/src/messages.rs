@@ -405,12 +405,112 @@ pub struct LatencyWire {
 const _: () = assert!(size_of::<LatencyWire>() == 40 + 8 + 8 + 40);
 
 // ---------------------------------------------------------------------------------------
-// RESERVED: filter → smoother and smoother → writer messages.
-//
-// The filter engineer defines them here (same rules: #[repr(C)], derive, type_name,
-// size assert, Header first), then adds one line to `wire_types!` below and uses the new
-// type name in pignav.toml. Until then pignav.toml carries `nav_state_batch` on those edges.
+// Filter → smoother: one filter epoch (its smoother record, binary) or a junction.
 // ---------------------------------------------------------------------------------------
+
+/// Capacity of [`RecordWire::bytes`]; a filter record (x, packed P, P⁻, Φ) must fit.
+pub const RECORD_BYTES: usize = 12_288;
+
+/// `header.kind` of a [`RecordWire`].
+pub mod record_kind {
+    /// `bytes` is one filter epoch record (the filter crate's `EpochRecord::encode`).
+    pub const EPOCH: u32 = 1;
+    /// `bytes` is one junction row: six little-endian f64 (t_start, t_end,
+    /// distance_start, distance_end, heading_change_deg, pitch_change_deg).
+    pub const JUNCTION: u32 = 2;
+    /// As [`EPOCH`], and the filter used an absolute position reference (start, AGM,
+    /// receiver) in it: the AGM-segment smoother re-smooths back to the previous one.
+    pub const EPOCH_REFERENCE: u32 = 3;
+}
+
+/// An opaque, length-prefixed record between two stages of the same crate family.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("pignav::RecordWire")]
+pub struct RecordWire {
+    pub header: Header,
+    pub len: u32,
+    pub _pad: u32,
+    pub bytes: [u8; RECORD_BYTES],
+}
+const _: () = assert!(size_of::<RecordWire>() == 48 + RECORD_BYTES);
+
+impl RecordWire {
+    /// A record of `kind` holding `bytes`; an error when they do not fit.
+    pub fn new(mut header: Header, kind: u32, bytes: &[u8]) -> Result<Self, String> {
+        if bytes.len() > RECORD_BYTES {
+            return Err(format!(
+                "record of {} bytes exceeds RECORD_BYTES = {RECORD_BYTES}",
+                bytes.len()
+            ));
+        }
+        header.kind = kind;
+        let mut m = zeroed::RecordWire();
+        m.header = header;
+        m.len = bytes.len() as u32;
+        m.bytes[..bytes.len()].copy_from_slice(bytes);
+        Ok(m)
+    }
+    pub fn payload(&self) -> &[u8] {
+        &self.bytes[..(self.len as usize).min(RECORD_BYTES)]
+    }
+}
+
+// ---------------------------------------------------------------------------------------
+// Smoother → writer: result rows in file order.
+// ---------------------------------------------------------------------------------------
+
+pub const ROW_BATCH: usize = 32;
+
+/// `kind` of a [`RowWire`].
+pub mod row_kind {
+    /// A `trajectory.csv` row (forward filter).
+    pub const FORWARD: u32 = 0;
+    /// A `smoothed.csv` row.
+    pub const SMOOTHED: u32 = 1;
+    /// A `junctions.csv` row in the first six values.
+    pub const JUNCTION: u32 = 2;
+}
+
+/// One result row: the 14 values of a `trajectory.csv` row in header order, or a
+/// junction row in the first six.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("pignav::RowWire")]
+pub struct RowWire {
+    pub kind: u32,
+    pub _pad: u32,
+    pub values: [f64; 14],
+}
+
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("pignav::RowBatch")]
+pub struct RowBatch {
+    pub header: Header,
+    pub n: u32,
+    pub _pad: u32,
+    pub rows: [RowWire; ROW_BATCH],
+}
+const _: () = assert!(size_of::<RowBatch>() == 48 + 120 * ROW_BATCH);
+
+impl RowBatch {
+    pub fn empty(header: Header) -> Self {
+        Self::marker(header)
+    }
+    /// Appends one row; false when full.
+    pub fn push(&mut self, r: RowWire) -> bool {
+        if self.n as usize >= ROW_BATCH {
+            return false;
+        }
+        self.rows[self.n as usize] = r;
+        self.n += 1;
+        true
+    }
+    pub fn rows(&self) -> &[RowWire] {
+        &self.rows[..(self.n as usize).min(ROW_BATCH)]
+    }
+}
 
 /// Access to the common header of any wire type.
 pub trait Wire: Copy + Send + std::fmt::Debug + 'static {
@@ -504,6 +604,8 @@ wire_types! {
     Watermark(Watermark) = "watermark",
     Correction(CorrectionWire) = "correction",
     Latency(LatencyWire) = "latency",
+    Record(RecordWire) = "record",
+    Rows(RowBatch) = "row_batch",
 }
 
 /// All-zero values (used for marker messages).
@@ -557,6 +659,22 @@ mod zeroed {
     }
     pub fn LatencyWire() -> LatencyWire {
         LatencyWire::default()
+    }
+    pub fn RecordWire() -> RecordWire {
+        RecordWire {
+            header: Header::default(),
+            len: 0,
+            _pad: 0,
+            bytes: [0; RECORD_BYTES],
+        }
+    }
+    pub fn RowBatch() -> RowBatch {
+        RowBatch {
+            header: Header::default(),
+            n: 0,
+            _pad: 0,
+            rows: [RowWire::default(); ROW_BATCH],
+        }
     }
 }
 

@@ -84,6 +84,17 @@ impl SegmentTracker {
         }
     }
 
+    /// Adds a span found online (the detector finalises junctions in time order).
+    pub fn push_span(&mut self, span: JunctionSpan) {
+        let at = self.spans[self.next..].partition_point(|s| s.t_start_s <= span.t_start_s) + self.next;
+        self.spans.insert(at, span);
+        // Passed spans are no longer needed: keeps the memory fixed over a long run.
+        if self.next > 64 {
+            self.spans.drain(..self.next);
+            self.next = 0;
+        }
+    }
+
     pub fn phase(&mut self, t_s: f64) -> Phase {
         while let Some(s) = self.spans.get(self.next) {
             if t_s > s.t_end_s + self.margin_s {

@@ -17,6 +17,7 @@ pub mod ekf;
 pub mod junction;
 pub mod model;
 pub mod offline;
+pub mod online;
 pub mod record;
 pub mod snapshot;
 pub mod state;
@@ -26,6 +27,7 @@ pub use config::{FilterConfig, JunctionModel};
 pub use ekf::{Ekf, FilterStats, Hold, UpdateCount, UpdateReport};
 pub use junction::{junctions_from_truth, JunctionKind, JunctionSpan, Phase, SegmentTracker};
 pub use offline::{run_offline, run_offline_streaming, EpochOutput, OfflineResult, OfflineSummary};
+pub use online::{FilterOutput, OnlineFilter, RunTiming};
 pub use record::{remove_error, trajectory_row, EpochRecord, NavSnapshot};
 
 /// Errors of the filter stage.

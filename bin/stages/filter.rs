@@ -1,0 +1,171 @@
+//! Filter adapter: nav states, odometer, AGMs and the detector's junctions into the
+//! online EKF ([`pignav_filter::OnlineFilter`]); corrections back to the mechanization
+//! and epoch records (plus the detected junctions, for `junctions.csv`) on to the
+//! smoother. Everything sent while handling a message carries that message's key, so
+//! both output streams stay ordered.
+
+use super::detector::code;
+use super::StageContext;
+use anyhow::Result;
+use nalgebra::Vector3;
+use pignav_core::imu::ImuIncrement;
+use pignav_core::runfolder::{names, ImuReader, OdometerReader, RunFolder};
+use pignav_filter::{FilterOutput, JunctionKind, JunctionSpan, OnlineFilter, RunTiming};
+use pignav_topology::messages::{record_kind, CorrectionWire, Header, JunctionWire, RecordWire};
+use pignav_topology::{Message, Outputs, StageLogic};
+
+const NAV: usize = 0;
+const ODOMETER: usize = 1;
+const AGM: usize = 2;
+const JUNCTIONS: usize = 3;
+const CORRECTION: usize = 0;
+const ESTIMATE: usize = 1;
+
+pub struct FilterStage {
+    filter: OnlineFilter,
+    delay_epochs: u64,
+    prev_t_s: Option<f64>,
+    last_header: Header,
+    outputs: Vec<FilterOutput>,
+    bytes: Vec<u8>,
+}
+
+/// Launch and arrival times the filter needs from the run folder.
+fn run_timing(run: &RunFolder) -> Result<RunTiming> {
+    let t_first_s = match ImuReader::open(&run.path(names::IMU))?.next() {
+        Some(r) => r?.t,
+        None => anyhow::bail!("{}: no data rows", run.path(names::IMU).display()),
+    };
+    let t_end_s = match &run.config.end {
+        None => None,
+        Some(e) if e.t.is_some() => e.t,
+        Some(_) => {
+            let mut last = None;
+            for r in OdometerReader::open(&run.path(names::ODOMETER))? {
+                last = Some(r?.t);
+            }
+            last
+        }
+    };
+    Ok(RunTiming { t_first_s, t_end_s })
+}
+
+impl FilterStage {
+    pub fn new(ctx: &StageContext) -> Result<Self> {
+        let filter = OnlineFilter::new(
+            ctx.config.filter.clone(),
+            &ctx.run.config,
+            run_timing(&ctx.run)?,
+            ctx.delay_epochs,
+            ctx.junctions,
+        )?;
+        Ok(Self {
+            filter,
+            delay_epochs: ctx.delay_epochs,
+            prev_t_s: None,
+            last_header: Header::default(),
+            outputs: Vec::new(),
+            bytes: Vec::new(),
+        })
+    }
+
+    fn flush(&mut self, key: Header, out: &mut Outputs<'_>) -> Result<()> {
+        for o in self.outputs.drain(..) {
+            match o {
+                FilterOutput::Correction { epoch, correction } => {
+                    let h = Header { epoch, ..key };
+                    out.send(
+                        CORRECTION,
+                        CorrectionWire::new(h, epoch + self.delay_epochs, &correction),
+                    )?;
+                }
+                FilterOutput::Epoch { record, reference } => {
+                    self.bytes.clear();
+                    record.encode(&mut self.bytes);
+                    let kind = if reference {
+                        record_kind::EPOCH_REFERENCE
+                    } else {
+                        record_kind::EPOCH
+                    };
+                    out.send(
+                        ESTIMATE,
+                        RecordWire::new(key, kind, &self.bytes).map_err(anyhow::Error::msg)?,
+                    )?;
+                }
+            }
+        }
+        Ok(())
+    }
+
+    fn on_junction(&mut self, j: &JunctionWire, out: &mut Outputs<'_>) -> Result<()> {
+        let opt = |v: f64| (!v.is_nan()).then_some(v);
+        if j.junction_kind == code::PROGRESS {
+            return Ok(self.filter.on_junction_progress(
+                opt(j.t_end_s),
+                opt(j.t_start_s),
+                &mut self.outputs,
+            )?);
+        }
+        let kind = match j.junction_kind {
+            code::WELD => JunctionKind::Weld,
+            _ => JunctionKind::Bend,
+        };
+        self.filter.on_junction(JunctionSpan {
+            t_start_s: j.t_start_s,
+            t_end_s: j.t_end_s,
+            kind,
+        });
+        let row = [
+            j.t_start_s,
+            j.t_end_s,
+            j.distance_start_m,
+            j.distance_end_m,
+            j.heading_change_rad.to_degrees(),
+            j.pitch_change_rad.to_degrees(),
+        ];
+        let bytes: Vec<u8> = row.iter().flat_map(|v| v.to_le_bytes()).collect();
+        out.send(
+            ESTIMATE,
+            RecordWire::new(j.header, record_kind::JUNCTION, &bytes).map_err(anyhow::Error::msg)?,
+        )
+    }
+}
+
+impl StageLogic for FilterStage {
+    fn on_message(&mut self, input: usize, msg: &Message, out: &mut Outputs<'_>) -> Result<()> {
+        let key = *msg.header();
+        self.last_header = key;
+        match (input, msg) {
+            (NAV, Message::NavState(batch)) => {
+                let mut samples = Vec::with_capacity(batch.states().len());
+                for s in batch.states() {
+                    let dt_s = self.prev_t_s.map_or(0.0, |p| s.t_s - p);
+                    self.prev_t_s = Some(s.t_s);
+                    let inc = ImuIncrement {
+                        t_s: s.t_s,
+                        dt_s,
+                        dtheta_rad: Vector3::from(s.w_b_rad_s) * dt_s,
+                        dv_mps: Vector3::from(s.f_b_mps2) * dt_s,
+                    };
+                    samples.push((s.nav_state(), inc));
+                }
+                self.filter
+                    .on_nav(key.epoch, key.origin_t_s, samples, &mut self.outputs)?;
+            }
+            (ODOMETER, Message::Odometer(batch)) => {
+                for r in batch.records() {
+                    self.filter.on_odometer(&r, &mut self.outputs)?;
+                }
+            }
+            (AGM, Message::Agm(a)) => self.filter.on_agm(&a.to_record()),
+            (JUNCTIONS, Message::Junction(j)) => self.on_junction(j, out)?,
+            (i, m) => anyhow::bail!("filter: unexpected {:?} on input {i}", m.msg_type()),
+        }
+        self.flush(key, out)
+    }
+
+    fn on_end(&mut self, out: &mut Outputs<'_>) -> Result<()> {
+        self.filter.finish(&mut self.outputs)?;
+        self.flush(self.last_header, out)
+    }
+}

@@ -1,0 +1,143 @@
+//! Ingest adapter: a run folder's merged sensor stream cut into per-epoch batches.
+//!
+//! Per epoch it sends the IMU increments (one or more `ImuBatch`es), the odometer
+//! readings (`OdometerBatch`, or a watermark when the epoch has none) and the AGM
+//! passages (`AgmWire`s, then a watermark), so every consumer's merge can move on.
+
+use super::{epoch_of, StageContext};
+use anyhow::Result;
+use pignav_core::runfolder::OdometerRecord;
+use pignav_ingest::{RunReplay, SensorEvent};
+use pignav_topology::messages::{
+    mono_now_ns, AgmWire, Header, ImuBatch, OdometerBatch, Wire, FLAG_WATERMARK,
+};
+use pignav_topology::{Message, Outputs, StageLogic};
+use std::time::Instant;
+
+const IMU: usize = 0;
+const ODOMETER: usize = 1;
+const AGM: usize = 2;
+
+pub struct IngestStage {
+    replay: RunReplay,
+    epoch_s: f64,
+    t0_s: Option<f64>,
+    speed: Option<f64>,
+    wall_start: Option<(Instant, f64)>,
+    pending: Option<SensorEvent>,
+    wheels: u32,
+}
+
+impl IngestStage {
+    pub fn new(ctx: &StageContext) -> Result<Self> {
+        let replay = RunReplay::open(&ctx.run)?;
+        let wheels = replay.wheels() as u32;
+        Ok(Self {
+            replay,
+            epoch_s: ctx.config.engine.epoch_s,
+            t0_s: None,
+            speed: ctx.speed,
+            wall_start: None,
+            pending: None,
+            wheels,
+        })
+    }
+
+    fn next_event(&mut self) -> Result<Option<SensorEvent>> {
+        if let Some(e) = self.pending.take() {
+            return Ok(Some(e));
+        }
+        Ok(self.replay.next().transpose()?)
+    }
+
+    /// Sleeps until `t_s` is due on the wall clock at the replay speed.
+    fn pace(&mut self, t_s: f64) {
+        let Some(f) = self.speed else { return };
+        let (start, t_first) = *self.wall_start.get_or_insert((Instant::now(), t_s));
+        let due = std::time::Duration::from_secs_f64(((t_s - t_first) / f).max(0.0));
+        if let Some(wait) = due.checked_sub(start.elapsed()) {
+            std::thread::sleep(wait);
+        }
+    }
+}
+
+impl StageLogic for IngestStage {
+    fn on_message(&mut self, _input: usize, _msg: &Message, _out: &mut Outputs<'_>) -> Result<()> {
+        anyhow::bail!("ingest has no inputs")
+    }
+
+    /// One epoch per call.
+    fn produce(&mut self, out: &mut Outputs<'_>) -> Result<bool> {
+        let Some(first) = self.next_event()? else {
+            return Ok(false);
+        };
+        let t0 = *self.t0_s.get_or_insert(first.t_s());
+        let epoch = epoch_of(first.t_s(), t0, self.epoch_s);
+        self.pace((epoch + 1) as f64 * self.epoch_s + t0);
+        out.mark_arrival();
+        let now = mono_now_ns();
+        let header = |t: f64| Header::new(epoch, t, now);
+        let mut imu = ImuBatch::empty(header(first.t_s()));
+        let mut odo = OdometerBatch::empty(header(first.t_s()), self.wheels);
+        let mut last_t = first.t_s();
+        let mut event = Some(first);
+        while let Some(e) = event.take() {
+            if epoch_of(e.t_s(), t0, self.epoch_s) != epoch {
+                self.pending = Some(e);
+                break;
+            }
+            last_t = e.t_s();
+            match e {
+                SensorEvent::Imu(inc) => {
+                    if !imu.push(&inc) {
+                        out.send(IMU, imu)?;
+                        imu = ImuBatch::empty(header(inc.t_s));
+                        imu.push(&inc);
+                    }
+                    imu.header.origin_t_s = inc.t_s;
+                }
+                SensorEvent::Odometer(rec) => push_odometer(&mut odo, &rec, out, header(rec.t))?,
+                SensorEvent::Agm(a) => {
+                    let wire = AgmWire::from_record(header(a.t), &a).map_err(anyhow::Error::msg)?;
+                    out.send(AGM, wire)?;
+                }
+            }
+            event = self.next_event()?;
+        }
+        let end = header(last_t);
+        if imu.n > 0 {
+            out.send(IMU, imu)?;
+        } else {
+            out.send(IMU, watermark::<ImuBatch>(end))?;
+        }
+        if odo.n > 0 {
+            out.send(ODOMETER, odo)?;
+        } else {
+            out.send(ODOMETER, watermark::<OdometerBatch>(end))?;
+        }
+        out.send(AGM, watermark::<AgmWire>(end))?;
+        Ok(true)
+    }
+}
+
+fn push_odometer(
+    batch: &mut OdometerBatch,
+    rec: &OdometerRecord,
+    out: &mut Outputs<'_>,
+    h: Header,
+) -> Result<()> {
+    if !batch.push(rec) {
+        let full = std::mem::replace(batch, OdometerBatch::empty(h, batch.wheels));
+        out.send(ODOMETER, full)?;
+        batch.push(rec);
+    }
+    batch.header.origin_t_s = rec.t;
+    Ok(())
+}
+
+/// A progress-only message: "nothing earlier than `h` follows on this stream".
+pub fn watermark<T: Wire>(h: Header) -> T {
+    let mut m = T::marker(h);
+    m.header_mut().flags |= FLAG_WATERMARK;
+    m
+}

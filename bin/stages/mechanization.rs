@@ -1,0 +1,94 @@
+//! Mechanization adapter: levels in the launcher over the first `align_fraction` of
+//! [start] static_s, then integrates every increment and publishes one nav state per
+//! increment with the bias-compensated rate and specific force. Epochs before the
+//! alignment ends carry empty batches, so the filter still closes them and the feedback
+//! gate keeps moving. Corrections arrive through the engine's feedback gate, exactly
+//! before the first batch of epoch k + D.
+
+use super::StageContext;
+use anyhow::Result;
+use pignav_core::runfolder::StartConfig;
+use pignav_mechanization::{StaticAlignment, Strapdown, StrapdownConfig};
+use pignav_topology::messages::{NavStateBatch, NavStateWire};
+use pignav_topology::{Message, Outputs, StageLogic};
+
+const IMU: usize = 0;
+const CORRECTION: usize = 1;
+const NAV: usize = 0;
+
+pub struct MechanizationStage {
+    start: StartConfig,
+    config: StrapdownConfig,
+    align_fraction: f64,
+    align: StaticAlignment,
+    align_end_s: Option<f64>,
+    last_aligned_t_s: f64,
+    strapdown: Option<Strapdown>,
+}
+
+impl MechanizationStage {
+    pub fn new(ctx: &StageContext) -> Self {
+        Self {
+            start: ctx.run.config.start.clone(),
+            config: ctx.config.mechanization.clone(),
+            align_fraction: ctx.config.engine.align_fraction,
+            align: StaticAlignment::new(),
+            align_end_s: None,
+            last_aligned_t_s: f64::NAN,
+            strapdown: None,
+        }
+    }
+}
+
+impl StageLogic for MechanizationStage {
+    fn on_message(&mut self, input: usize, msg: &Message, out: &mut Outputs<'_>) -> Result<()> {
+        match (input, msg) {
+            (IMU, Message::Imu(batch)) => {
+                let mut nav = NavStateBatch::empty(batch.header);
+                for inc in batch.increments() {
+                    let align_end = *self
+                        .align_end_s
+                        .get_or_insert(inc.t_s - inc.dt_s + self.align_fraction * self.start.static_s);
+                    let sd = match &mut self.strapdown {
+                        Some(sd) => sd,
+                        None if inc.t_s <= align_end => {
+                            self.align.push(&inc);
+                            self.last_aligned_t_s = inc.t_s;
+                            continue;
+                        }
+                        None => {
+                            let nav0 =
+                                self.align
+                                    .finish(&self.start, self.last_aligned_t_s)
+                                    .map_err(|e| {
+                                        anyhow::anyhow!("{}: launcher alignment: {e}", self.start_file())
+                                    })?;
+                            self.strapdown.insert(Strapdown::new(nav0, self.config.clone()))
+                        }
+                    };
+                    let state = *sd.step(&inc);
+                    let comp = sd.last_compensated().copied().unwrap_or(inc);
+                    nav.push(NavStateWire::new(
+                        &state,
+                        &comp.specific_force_mps2(),
+                        &comp.rate_rad_s(),
+                    ));
+                }
+                out.send(NAV, nav)
+            }
+            (CORRECTION, Message::Correction(c)) => {
+                if let Some(sd) = &mut self.strapdown {
+                    sd.apply_correction(&c.correction());
+                }
+                Ok(())
+            }
+            (i, m) => anyhow::bail!("mechanization: unexpected {:?} on input {i}", m.msg_type()),
+        }
+    }
+}
+
+impl MechanizationStage {
+    fn start_file(&self) -> &'static str {
+        "run.toml [start]"
+    }
+}

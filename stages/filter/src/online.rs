@@ -1,0 +1,416 @@
+//! The filter as an online stage, with closed-loop feedback across a fixed delay.
+//!
+//! Consumes the mechanization's nav states (with their bias-compensated increments),
+//! odometer readings, AGM passages and the junction detector's output (finalised
+//! junctions plus a watermark "classified up to t"); emits per navigation epoch an
+//! [`EpochRecord`] for the smoother and, once per engine epoch, the correction the
+//! mechanization applies D engine epochs later.
+//!
+//! Feedback across the delay (pattern "fixed-offset correction" of the team notes): the
+//! filter works on a *virtual* nominal state, the mechanization's state corrected by an
+//! offset `S` (error-state vector). Feedback of the EKF moves x̂ into `S` (so x̂ resets as in
+//! a plain closed loop); `S` propagates with the filter's Φ like any error; each engine
+//! epoch the filter sends `a = S − U`, where `U` is what it sent but the mechanization has
+//! not applied yet; when the mechanization applies `a` (at the epoch boundary D epochs
+//! later), `S` drops by `a`. So nothing is lost to the delay and the result depends only on
+//! the data, never on scheduling. With D = 0 this is the ordinary closed loop.
+//!
+//! Samples are processed only once the detector has classified them (watermark) and the
+//! odometer stream has passed them, so each update sees the same data in every run.
+
+use crate::ekf::Ekf;
+use crate::junction::{JunctionSpan, Phase, SegmentTracker};
+use crate::record::EpochRecord;
+use crate::state::{Vector, ATT, BA, BG, POS, VEL};
+use crate::{FilterConfig, FilterError};
+use nalgebra::Vector3;
+use pignav_core::imu::ImuIncrement;
+use pignav_core::runfolder::{AgmRecord, OdometerRecord, RunConfig, MAX_WHEELS};
+use pignav_mechanization::{NavCorrection, NavState};
+use std::collections::VecDeque;
+
+/// What the online filter emits.
+#[derive(Debug, Clone)]
+pub enum FilterOutput {
+    /// Correction decided at the end of engine epoch `epoch`, to be applied before `epoch + D`.
+    Correction { epoch: u64, correction: NavCorrection },
+    /// A closed navigation epoch; `reference`: an absolute position update was used.
+    Epoch {
+        record: Box<EpochRecord>,
+        reference: bool,
+    },
+}
+
+/// Fixed facts of the run the filter needs besides run.toml.
+#[derive(Debug, Clone, Copy)]
+pub struct RunTiming {
+    /// First IMU time: the launcher's static period runs from here for [start] static_s.
+    pub t_first_s: f64,
+    /// Receiver arrival time for the [end] fix ([end] t, or the last odometer sample).
+    pub t_end_s: Option<f64>,
+}
+
+#[derive(Debug, Clone)]
+struct NavItem {
+    epoch: u64,
+    sample: Option<(NavState, ImuIncrement)>,
+    t_s: f64,
+}
+
+/// The online filter stage's algorithm.
+#[derive(Debug)]
+pub struct OnlineFilter {
+    cfg: FilterConfig,
+    run: RunConfig,
+    timing: RunTiming,
+    delay_epochs: u64,
+    use_junctions: bool,
+    ekf: Option<Ekf>,
+    queue: VecDeque<NavItem>,
+    odometer: VecDeque<OdometerRecord>,
+    odometer_frontier_s: f64,
+    agms: VecDeque<AgmRecord>,
+    segments: SegmentTracker,
+    junction_watermark_s: f64,
+    open_junction_start_s: Option<f64>,
+    finished_inputs: bool,
+    current_epoch: Option<u64>,
+    offset: Vector,
+    unapplied: VecDeque<(u64, Vector)>,
+    prev_wheels: Option<[f64; MAX_WHEELS]>,
+    wheels: usize,
+    start_used: bool,
+    end_used: bool,
+    agm_std_m: f64,
+}
+
+fn correction_of(v: &Vector) -> NavCorrection {
+    let v3 = |i: usize| Vector3::new(v[i], v[i + 1], v[i + 2]);
+    NavCorrection {
+        position_error_ned_m: v3(POS),
+        velocity_error_ned_mps: v3(VEL),
+        attitude_error_rad: v3(ATT),
+        gyro_bias_delta_rad_s: v3(BG),
+        accel_bias_delta_mps2: v3(BA),
+    }
+}
+
+fn vector_of(c: &NavCorrection) -> Vector {
+    let mut v = Vector::zeros();
+    for (at, x) in [
+        (POS, c.position_error_ned_m),
+        (VEL, c.velocity_error_ned_mps),
+        (ATT, c.attitude_error_rad),
+        (BG, c.gyro_bias_delta_rad_s),
+        (BA, c.accel_bias_delta_mps2),
+    ] {
+        v.fixed_rows_mut::<3>(at).copy_from(&x);
+    }
+    v
+}
+
+impl OnlineFilter {
+    pub fn new(
+        cfg: FilterConfig,
+        run: &RunConfig,
+        timing: RunTiming,
+        delay_epochs: u64,
+        use_junctions: bool,
+    ) -> Result<Self, FilterError> {
+        cfg.validate()?;
+        let agm_std_m = run
+            .agm
+            .as_ref()
+            .map_or(0.0, |a| a.position_std)
+            .hypot(cfg.agm_extra_std_m);
+        let margin = cfg.hold_margin_s;
+        Ok(Self {
+            cfg,
+            run: run.clone(),
+            timing,
+            delay_epochs,
+            use_junctions,
+            ekf: None,
+            queue: VecDeque::new(),
+            odometer: VecDeque::new(),
+            odometer_frontier_s: f64::NEG_INFINITY,
+            agms: VecDeque::new(),
+            segments: SegmentTracker::new(Vec::new(), margin),
+            junction_watermark_s: if use_junctions {
+                f64::NEG_INFINITY
+            } else {
+                f64::INFINITY
+            },
+            open_junction_start_s: None,
+            finished_inputs: false,
+            current_epoch: None,
+            offset: Vector::zeros(),
+            unapplied: VecDeque::new(),
+            prev_wheels: None,
+            wheels: 0,
+            start_used: false,
+            end_used: false,
+            agm_std_m,
+        })
+    }
+
+    pub fn ekf(&self) -> Option<&Ekf> {
+        self.ekf.as_ref()
+    }
+
+    /// One batch of nav states of engine epoch `epoch` (empty while the mechanization
+    /// aligns); `batch_t_s` orders empty batches.
+    pub fn on_nav(
+        &mut self,
+        epoch: u64,
+        batch_t_s: f64,
+        samples: impl IntoIterator<Item = (NavState, ImuIncrement)>,
+        out: &mut Vec<FilterOutput>,
+    ) -> Result<(), FilterError> {
+        let mut any = false;
+        for (nav, inc) in samples {
+            any = true;
+            self.queue.push_back(NavItem {
+                epoch,
+                t_s: nav.t_s,
+                sample: Some((nav, inc)),
+            });
+        }
+        if !any {
+            self.queue.push_back(NavItem {
+                epoch,
+                t_s: batch_t_s,
+                sample: None,
+            });
+        }
+        self.drain(out)
+    }
+
+    pub fn on_odometer(
+        &mut self,
+        rec: &OdometerRecord,
+        out: &mut Vec<FilterOutput>,
+    ) -> Result<(), FilterError> {
+        self.wheels = rec.wheels.min(MAX_WHEELS);
+        self.odometer_frontier_s = rec.t;
+        self.odometer.push_back(*rec);
+        self.drain(out)
+    }
+
+    pub fn on_agm(&mut self, rec: &AgmRecord) {
+        self.agms.push_back(rec.clone());
+    }
+
+    /// A junction the detector finalised.
+    pub fn on_junction(&mut self, span: JunctionSpan) {
+        if self.use_junctions {
+            self.segments.push_span(span);
+        }
+    }
+
+    /// The detector's progress: every sample up to `watermark_s` is classified; a junction
+    /// that started at `open_start_s` is still open.
+    pub fn on_junction_progress(
+        &mut self,
+        watermark_s: Option<f64>,
+        open_start_s: Option<f64>,
+        out: &mut Vec<FilterOutput>,
+    ) -> Result<(), FilterError> {
+        if self.use_junctions {
+            if let Some(w) = watermark_s {
+                self.junction_watermark_s = self.junction_watermark_s.max(w);
+            }
+            self.open_junction_start_s = open_start_s;
+        }
+        self.drain(out)
+    }
+
+    /// Every input ended: process the rest and close the last epoch.
+    pub fn finish(&mut self, out: &mut Vec<FilterOutput>) -> Result<(), FilterError> {
+        self.finished_inputs = true;
+        self.drain(out)?;
+        if let Some(e) = self.current_epoch.take() {
+            self.send_correction(e, out);
+        }
+        Ok(())
+    }
+
+    fn ready(&self, t_s: f64) -> bool {
+        self.finished_inputs || (t_s <= self.junction_watermark_s && t_s <= self.odometer_frontier_s)
+    }
+
+    fn drain(&mut self, out: &mut Vec<FilterOutput>) -> Result<(), FilterError> {
+        while let Some(item) = self.queue.front() {
+            if !self.ready(item.t_s) {
+                break;
+            }
+            let item = self.queue.pop_front().unwrap_or_else(|| unreachable!());
+            self.enter_epoch(item.epoch, out);
+            if let Some((nav, inc)) = item.sample {
+                self.step(&nav, &inc, out)?;
+            }
+        }
+        Ok(())
+    }
+
+    /// Engine-epoch bookkeeping before the first sample of `epoch`.
+    fn enter_epoch(&mut self, epoch: u64, out: &mut Vec<FilterOutput>) {
+        match self.current_epoch {
+            Some(e) if e == epoch => return,
+            Some(e) => self.send_correction(e, out),
+            None => {}
+        }
+        self.current_epoch = Some(epoch);
+        // The mechanization applied every correction due by this epoch right before it.
+        while let Some((k, a)) = self.unapplied.front() {
+            if k + self.delay_epochs > epoch {
+                break;
+            }
+            self.offset -= a;
+            self.unapplied.pop_front();
+        }
+    }
+
+    fn send_correction(&mut self, epoch: u64, out: &mut Vec<FilterOutput>) {
+        let pending: Vector = self.unapplied.iter().map(|(_, a)| a).sum();
+        let a = self.offset - pending;
+        self.unapplied.push_back((epoch, a));
+        out.push(FilterOutput::Correction {
+            epoch,
+            correction: correction_of(&a),
+        });
+    }
+
+    fn wheels_at(&mut self, t_s: f64) -> Option<[f64; MAX_WHEELS]> {
+        while self.odometer.len() > 2 && self.odometer[1].t <= t_s {
+            self.odometer.pop_front();
+        }
+        let a = self.odometer.front()?;
+        let b = self.odometer.get(1).filter(|b| b.t >= t_s && a.t <= t_s)?;
+        let f = if b.t > a.t { (t_s - a.t) / (b.t - a.t) } else { 1.0 };
+        let mut d = [0.0; MAX_WHEELS];
+        for (i, v) in d.iter_mut().enumerate().take(self.wheels) {
+            *v = a.d[i] + f * (b.d[i] - a.d[i]);
+        }
+        Some(d)
+    }
+
+    fn phase(&mut self, t_s: f64) -> Phase {
+        if let Some(s) = self.open_junction_start_s {
+            if t_s >= s - self.cfg.hold_margin_s {
+                return Phase::Junction;
+            }
+        }
+        self.segments.phase(t_s)
+    }
+
+    fn step(
+        &mut self,
+        mech: &NavState,
+        inc: &ImuIncrement,
+        out: &mut Vec<FilterOutput>,
+    ) -> Result<(), FilterError> {
+        let virtual_nav = mech.corrected(&correction_of(&self.offset));
+        let ekf = match &mut self.ekf {
+            Some(e) => e,
+            None => self
+                .ekf
+                .insert(Ekf::new(self.cfg.clone(), &self.run, &virtual_nav)?),
+        };
+        if !ekf.predict(&virtual_nav, inc) {
+            return Ok(());
+        }
+        let reference = self.epoch_updates(&virtual_nav);
+        let Some(ekf) = self.ekf.as_mut() else {
+            return Ok(());
+        };
+        let c = ekf.feedback();
+        self.offset += vector_of(&c);
+        let after = mech.corrected(&correction_of(&self.offset));
+        let record = ekf.close_epoch(&after);
+        // The offset is an error like any other: it propagates with the epoch's Φ.
+        self.offset = record.phi * self.offset;
+        out.push(FilterOutput::Epoch {
+            record: Box::new(record),
+            reference,
+        });
+        Ok(())
+    }
+
+    /// The updates of one navigation epoch (as the offline driver does them); true when an
+    /// absolute position reference was used.
+    fn epoch_updates(&mut self, nav: &NavState) -> bool {
+        let t = nav.t_s;
+        let d = self.wheels_at(t);
+        let phase = self.phase(t);
+        let cfg = self.cfg.clone();
+        let wheels = self.wheels;
+        let standstill = match (d, self.prev_wheels) {
+            (Some(a), Some(b)) => {
+                (0..wheels).all(|i| (a[i] - b[i]).abs() < cfg.standstill_speed_mps * cfg.epoch_s)
+            }
+            _ => false,
+        };
+        self.prev_wheels = d;
+        let t_static_end = self.timing.t_first_s + self.run.start.static_s;
+        let Some(ekf) = self.ekf.as_mut() else {
+            return false;
+        };
+        let mut reference = false;
+        if t <= t_static_end {
+            ekf.update_static(nav);
+            if t + cfg.epoch_s > t_static_end && !self.start_used {
+                let s = &self.run.start;
+                ekf.update_position(
+                    nav,
+                    s.lat.to_radians(),
+                    s.lon.to_radians(),
+                    s.h,
+                    t,
+                    cfg.start_position_std_m,
+                );
+                self.start_used = true;
+                reference = true;
+            }
+        } else {
+            if cfg.standstill_zupt && standstill {
+                ekf.update_static(nav);
+            } else {
+                ekf.update_nhc(nav);
+                if let Some(d) = d {
+                    ekf.update_odometer(nav, &d[..wheels]);
+                }
+            }
+            if self.use_junctions {
+                ekf.update_junction_hold(nav, phase);
+            }
+        }
+        while let Some(a) = self.agms.front().filter(|a| a.t <= t) {
+            ekf.update_position(
+                nav,
+                a.lat.to_radians(),
+                a.lon.to_radians(),
+                a.h,
+                a.t,
+                self.agm_std_m,
+            );
+            self.agms.pop_front();
+            reference = true;
+        }
+        if let (Some(e), Some(te)) = (&self.run.end, self.timing.t_end_s) {
+            if !self.end_used && t >= te {
+                ekf.update_position(
+                    nav,
+                    e.lat.to_radians(),
+                    e.lon.to_radians(),
+                    e.h,
+                    te,
+                    cfg.end_position_std_m,
+                );
+                self.end_used = true;
+                reference = true;
+            }
+        }
+        reference
+    }
+}
