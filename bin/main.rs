@@ -53,6 +53,13 @@ enum Command {
         #[arg(long, default_value_t = 1)]
         seed: u64,
     },
+    /// Write OUT/report.html: plots of the result folder (and errors against truth).
+    Report {
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long)]
+        truth: Option<PathBuf>,
+    },
     /// Score a result folder against a run folder's truth; writes OUT/score.json.
     Score {
         #[arg(long)]
@@ -136,6 +143,13 @@ fn dispatch(cli: Cli) -> Result<()> {
             let summary = pignav_sim::simulate(&s, seed, &out)?;
             if !cli.quiet {
                 println!("{summary}");
+            }
+            Ok(())
+        }
+        Command::Report { out, truth } => {
+            let path = pignav_report::write_report(&out, truth.as_deref())?;
+            if !cli.quiet {
+                println!("{}", path.display());
             }
             Ok(())
         }
