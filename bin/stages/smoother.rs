@@ -20,13 +20,6 @@ pub struct SmootherStage {
     last_header: Header,
 }
 
-pub fn row_values(r: &TrajectoryRow) -> [f64; 14] {
-    [
-        r.t, r.distance, r.lat, r.lon, r.h, r.vn, r.ve, r.vd, r.roll, r.pitch, r.heading, r.std_n, r.std_e,
-        r.std_d,
-    ]
-}
-
 impl SmootherStage {
     pub fn new(ctx: &StageContext) -> Result<Self> {
         let mut cfg = ctx.config.smoother.clone();
@@ -70,7 +63,7 @@ fn smoothed_sink(rows: &mut Vec<RowWire>) -> impl FnMut(TrajectoryRow) + '_ {
         rows.push(RowWire {
             kind: row_kind::SMOOTHED,
             _pad: 0,
-            values: row_values(&r),
+            values: r.to_array(),
         })
     }
 }
@@ -89,7 +82,7 @@ impl StageLogic for SmootherStage {
                 self.rows.push(RowWire {
                     kind: row_kind::FORWARD,
                     _pad: 0,
-                    values: row_values(&record.trajectory_row()),
+                    values: record.trajectory_row().to_array(),
                 });
                 if let Some(s) = &mut self.smoother {
                     let mut sink = smoothed_sink(&mut self.rows);

@@ -20,25 +20,6 @@ pub struct WriterStage {
     mcap: Option<McapRecorder>,
 }
 
-fn trajectory_row(v: &[f64; 14]) -> TrajectoryRow {
-    TrajectoryRow {
-        t: v[0],
-        distance: v[1],
-        lat: v[2],
-        lon: v[3],
-        h: v[4],
-        vn: v[5],
-        ve: v[6],
-        vd: v[7],
-        roll: v[8],
-        pitch: v[9],
-        heading: v[10],
-        std_n: v[11],
-        std_e: v[12],
-        std_d: v[13],
-    }
-}
-
 impl WriterStage {
     pub fn new(ctx: &StageContext) -> Result<Self> {
         let files = ResultWriter::create(&ctx.out, ctx.smoother != crate::SmootherMode::None)
@@ -87,12 +68,12 @@ impl StageLogic for WriterStage {
         for r in batch.rows() {
             match r.kind {
                 row_kind::FORWARD => {
-                    let row = trajectory_row(&r.values);
+                    let row = TrajectoryRow::from_array(&r.values);
                     files.on_forward(&row)?;
                     mcap.record_track(Track::Forward, &row)?;
                 }
                 row_kind::SMOOTHED => {
-                    let row = trajectory_row(&r.values);
+                    let row = TrajectoryRow::from_array(&r.values);
                     files.on_smoothed(&row)?;
                     mcap.record_track(Track::Smoothed, &row)?;
                 }

@@ -292,18 +292,30 @@ pub struct TrajectoryRow {
     pub std_d: f64,
 }
 
-impl CsvRecord for TrajectoryRow {
-    const HEADER: &'static [&'static str] = &[
-        "t", "distance", "lat", "lon", "h", "vn", "ve", "vd", "roll", "pitch", "heading", "std_n", "std_e",
-        "std_d",
-    ];
-    fn parse(row: &Row<'_>) -> Result<Self, InputError> {
-        let mut v = [0.0; 14];
-        for (i, x) in v.iter_mut().enumerate() {
-            *x = row.f64(i)?;
-        }
-        check_lat_lon(row, 2, v[2], v[3])?;
-        Ok(Self {
+impl TrajectoryRow {
+    /// The 14 values in header order.
+    pub fn to_array(&self) -> [f64; 14] {
+        [
+            self.t,
+            self.distance,
+            self.lat,
+            self.lon,
+            self.h,
+            self.vn,
+            self.ve,
+            self.vd,
+            self.roll,
+            self.pitch,
+            self.heading,
+            self.std_n,
+            self.std_e,
+            self.std_d,
+        ]
+    }
+
+    /// Inverse of [`TrajectoryRow::to_array`].
+    pub fn from_array(v: &[f64; 14]) -> Self {
+        Self {
             t: v[0],
             distance: v[1],
             lat: v[2],
@@ -318,28 +330,25 @@ impl CsvRecord for TrajectoryRow {
             std_n: v[11],
             std_e: v[12],
             std_d: v[13],
-        })
+        }
+    }
+}
+
+impl CsvRecord for TrajectoryRow {
+    const HEADER: &'static [&'static str] = &[
+        "t", "distance", "lat", "lon", "h", "vn", "ve", "vd", "roll", "pitch", "heading", "std_n", "std_e",
+        "std_d",
+    ];
+    fn parse(row: &Row<'_>) -> Result<Self, InputError> {
+        let mut v = [0.0; 14];
+        for (i, x) in v.iter_mut().enumerate() {
+            *x = row.f64(i)?;
+        }
+        check_lat_lon(row, 2, v[2], v[3])?;
+        Ok(Self::from_array(&v))
     }
     fn write_fields(&self, out: &mut String) {
-        push_f64s(
-            out,
-            &[
-                self.t,
-                self.distance,
-                self.lat,
-                self.lon,
-                self.h,
-                self.vn,
-                self.ve,
-                self.vd,
-                self.roll,
-                self.pitch,
-                self.heading,
-                self.std_n,
-                self.std_e,
-                self.std_d,
-            ],
-        );
+        push_f64s(out, &self.to_array());
     }
     fn order_key(&self) -> Option<(f64, usize)> {
         Some((self.t, 0))

@@ -96,36 +96,15 @@ pub enum SmootherError {
 const ROW_F64S: usize = 14;
 
 fn encode_row(r: &TrajectoryRow) -> Vec<u8> {
-    [
-        r.t, r.distance, r.lat, r.lon, r.h, r.vn, r.ve, r.vd, r.roll, r.pitch, r.heading, r.std_n, r.std_e,
-        r.std_d,
-    ]
-    .iter()
-    .flat_map(|v| v.to_le_bytes())
-    .collect()
+    r.to_array().iter().flat_map(|v| v.to_le_bytes()).collect()
 }
 
 fn decode_row(b: &[u8]) -> TrajectoryRow {
-    let w: Vec<f64> = b
-        .chunks_exact(8)
-        .map(|c| f64::from_le_bytes(c.try_into().unwrap_or([0; 8])))
-        .collect();
-    TrajectoryRow {
-        t: w[0],
-        distance: w[1],
-        lat: w[2],
-        lon: w[3],
-        h: w[4],
-        vn: w[5],
-        ve: w[6],
-        vd: w[7],
-        roll: w[8],
-        pitch: w[9],
-        heading: w[10],
-        std_n: w[11],
-        std_e: w[12],
-        std_d: w[13],
+    let mut v = [0.0; ROW_F64S];
+    for (x, c) in v.iter_mut().zip(b.chunks_exact(8)) {
+        *x = f64::from_le_bytes(c.try_into().unwrap_or([0; 8]));
     }
+    TrajectoryRow::from_array(&v)
 }
 
 /// The smoothed trajectory row of a record.
