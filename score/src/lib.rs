@@ -12,11 +12,13 @@
 //! the per-epoch error magnitudes are kept, for the percentile.
 
 mod error;
+pub mod junctions;
 mod report;
 mod stats;
 mod stream;
 
 pub use error::ScoreError;
+pub use junctions::{score_junctions, DetectedKind, Detection, JunctionScore, JunctionScoreOptions};
 pub use stats::ErrorStats;
 
 use nalgebra::Vector3;

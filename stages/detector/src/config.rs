@@ -62,12 +62,34 @@ pub struct DetectorConfig {
     pub accel_min_threshold_mps2: f64,
     /// Gyro threshold: median + k·1.4826·MAD of the turn-rate magnitude ...
     pub gyro_k_mad: f64,
-    /// ... and at least this (rad/s): a 40D field bend of a 6" line at 0.5 m/s turns at 0.07.
+    /// ... and at least this (rad/s). A factory bend turns at rad/s, but a field bend of
+    /// 0.5–5° over 10–20 m turns at 0.6–35 mrad/s at 1–3 m/s, and a missed bend corrupts
+    /// the filter's heading hold: 1.5 mrad/s is ~10σ of the 0.1 s mean of an industrial
+    /// MEMS gyro (ARW 0.15°/√h), and the learned floor rises above vibration.
     pub bend_min_rate_rad_s: f64,
+    /// Fused: a junction opened by the gyro is a bend only if its turn, integrated in a
+    /// roll-free frame, is at least this (rad) ...
+    pub bend_min_coherent_angle_rad: f64,
+    /// ... and at least this fraction of ∫|turn rate|: a real bend turns about one
+    /// axis, vibration and noise about random ones (their ∫|rate| grows, the vector
+    /// sum does not). A rejected junction emits only the welds found inside it.
+    pub bend_min_coherence: f64,
+    /// Fused: once a bend is open it stays active while the turn rate exceeds this
+    /// fraction of the gyro threshold (hysteresis: a field bend whose rate hovers near
+    /// the threshold is one bend, not several).
+    pub bend_hold_fraction: f64,
+    /// Fused: girth welds inside a bend are reported as weld events of their own (the
+    /// pipe tally needs every weld; the bend alone would swallow them).
+    pub welds_inside_bends: bool,
     /// Exceedances closer than this merge into one junction (s).
     pub merge_gap_s: f64,
     /// Construction fails if the derived worst-case watermark lag exceeds this (s).
     pub max_latency_s: f64,
+    /// Fused: an accel-only junction's span is trimmed to the samples whose amplitude is
+    /// at least this fraction of its peak (0 disables). The window fit spreads a 10–100 ms
+    /// jolt over the window, and a quiet sensor's low threshold lets that spread through:
+    /// trimming puts the span back on the jolt itself.
+    pub weld_span_peak_fraction: f64,
     /// Accel-only junctions up to this long are welds, longer ones fittings (s).
     pub weld_max_duration_s: f64,
     /// A junction whose integrated turn exceeds this is a bend (rad).
@@ -112,9 +134,14 @@ impl Default for DetectorConfig {
             accel_z_sigma: 5.0,
             accel_min_threshold_mps2: 0.25,
             gyro_k_mad: 8.0,
-            bend_min_rate_rad_s: 0.05,
+            bend_min_rate_rad_s: 0.0015,
+            bend_min_coherent_angle_rad: 0.2f64.to_radians(),
+            bend_min_coherence: 0.5,
+            bend_hold_fraction: 0.75,
+            welds_inside_bends: true,
             merge_gap_s: 0.1,
             max_latency_s: 0.5,
+            weld_span_peak_fraction: 0.3,
             weld_max_duration_s: 0.3,
             bend_min_angle_rad: 2f64.to_radians(),
             min_speed_mps: 0.1,

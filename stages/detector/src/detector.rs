@@ -4,7 +4,8 @@
 //! mechanization's heading/pitch; emits [`JunctionEvent`]s and a watermark
 //! ([`JunctionDetector::classified_up_to_s`]): every sample at or before it is final,
 //! inside an emitted event, inside the open junction ([`JunctionDetector::open_junction_start_s`])
-//! or straight pipe.
+//! or straight pipe. Events come in time order of their start; the welds found inside a
+//! bend (fused) follow that bend's event and lie within its span.
 
 use crate::config::{DetectorConfig, Method};
 use crate::fos::{CandidateSet, FosStop, FosWorkspace};
@@ -180,6 +181,9 @@ fn median_in_place(v: &mut [f64]) -> f64 {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 struct OpenJunction {
     t_start_s: f64,
+    /// Sample index of `t_start_s`.
+    #[serde(default)]
+    start_index: u64,
     distance_start_m: f64,
     attitude_start: Option<(f64, f64)>,
     last_active: u64,
@@ -188,10 +192,31 @@ struct OpenJunction {
     run_peak_amp: f64,
     run_peak_rate: f64,
     run_deflection: f64,
+    /// ∫ ω_yz dt rotated into the roll-free frame, to the current sample and to the
+    /// last active one (rad).
+    #[serde(default)]
+    run_turn: [f64; 2],
+    #[serde(default)]
+    turn: [f64; 2],
     peak_amp: f64,
     peak_rate: f64,
     deflection: f64,
 }
+
+/// Fused: a run of accel exceedances tracked on its own, so that a weld inside a bend
+/// can be reported besides the bend.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+struct Burst {
+    t_start_s: f64,
+    start_index: u64,
+    last_active: u64,
+    t_last_active_s: f64,
+    run_peak_amp: f64,
+    peak_amp: f64,
+}
+
+/// Most welds kept for one open bend (a 100 m bend holds 8 joints).
+const MAX_NESTED_WELDS: usize = 64;
 
 /// Everything that changes while running (what freeze/thaw carries).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -202,6 +227,12 @@ struct State {
     fx: Vec<f64>,
     wy: Vec<f64>,
     wz: Vec<f64>,
+    #[serde(default)]
+    wx: Vec<f64>,
+    /// ∫ ω_x dt up to the last classified sample (rad): the roll that the coherent turn
+    /// integral removes.
+    #[serde(default)]
+    roll_rad: f64,
     amp: Vec<f64>,
     rate: Vec<f64>,
     acc_ready: u64,
@@ -217,6 +248,11 @@ struct State {
     gyro_floor: NoiseFloor,
     gyro_hop_max: f64,
     open: Option<OpenJunction>,
+    #[serde(default)]
+    burst: Option<Burst>,
+    /// Weld events found inside the open junction, emitted after it if it is a bend.
+    #[serde(default)]
+    nested: Vec<JunctionEvent>,
     odo: TimeRing,
     att: TimeRing,
     last_weld_distance_m: Option<f64>,
@@ -312,6 +348,8 @@ impl JunctionDetector {
             fx: vec![0.0; sizes.ring],
             wy: vec![0.0; sizes.ring],
             wz: vec![0.0; sizes.ring],
+            wx: vec![0.0; sizes.ring],
+            roll_rad: 0.0,
             amp: vec![0.0; sizes.ring],
             rate: vec![0.0; sizes.ring],
             acc_ready: 0,
@@ -325,6 +363,8 @@ impl JunctionDetector {
             gyro_floor: NoiseFloor::new(sizes.floor_len),
             gyro_hop_max: 0.0,
             open: None,
+            burst: None,
+            nested: Vec::new(),
             odo: TimeRing::new(c.odo_buffer_len),
             att: TimeRing::new(c.attitude_buffer_len),
             last_weld_distance_m: None,
@@ -410,6 +450,9 @@ impl JunctionDetector {
             ("accel_min_threshold_mps2", c.accel_min_threshold_mps2),
             ("bend_min_rate_rad_s", c.bend_min_rate_rad_s),
             ("weld_max_duration_s", c.weld_max_duration_s),
+            ("weld_span_peak_fraction", c.weld_span_peak_fraction),
+            ("bend_min_coherent_angle_rad", c.bend_min_coherent_angle_rad),
+            ("bend_min_coherence", c.bend_min_coherence),
             ("bend_min_angle_rad", c.bend_min_angle_rad),
             ("min_speed_mps", c.min_speed_mps),
             ("joint_length_m", c.joint_length_m),
@@ -521,6 +564,7 @@ impl JunctionDetector {
         s.fx[k] = inc.dv_mps.x / inc.dt_s;
         s.wy[k] = inc.dtheta_rad.y / inc.dt_s;
         s.wz[k] = inc.dtheta_rad.z / inc.dt_s;
+        s.wx[k] = inc.dtheta_rad.x / inc.dt_s;
         s.last_t_s = Some(inc.t_s);
         s.n_pushed += 1;
         let n = self.state.n_pushed;
@@ -554,6 +598,9 @@ impl JunctionDetector {
             self.state.acc_ready = n;
         }
         self.classify();
+        if let Some(b) = self.state.burst.take() {
+            self.close_burst(b);
+        }
         if let Some(o) = self.state.open.take() {
             self.close(o);
         }
@@ -572,7 +619,7 @@ impl JunctionDetector {
         let mut d = Self::new(snapshot.config, snapshot.imu_rate_hz)?;
         let s = &snapshot.state;
         let ring = d.sizes.ring;
-        let sizes_ok = [&s.t_s, &s.fx, &s.wy, &s.wz, &s.amp, &s.rate]
+        let sizes_ok = [&s.t_s, &s.fx, &s.wy, &s.wz, &s.wx, &s.amp, &s.rate]
             .iter()
             .all(|v| v.len() == ring)
             && s.acc_floor.buf.len() == d.sizes.floor_len
@@ -698,7 +745,13 @@ impl JunctionDetector {
             s.acc_fast.push(amp_stat, fast, 1, &mut self.scratch);
             s.sigma_fast.push(sigma, fast, 1, &mut self.scratch);
         }
-        s.gyro_floor.push(s.gyro_hop_max, min, every, &mut self.scratch);
+        // Likewise the gyro floor: a launcher-quiet floor would call vibration a bend;
+        // and not inside a bend, whose turn rate is not noise (a long field bend would
+        // lift the floor over itself).
+        let in_bend = s.open.is_some_and(|o| o.gyro_seen);
+        if moving && !in_bend {
+            s.gyro_floor.push(s.gyro_hop_max, min, every, &mut self.scratch);
+        }
         s.gyro_hop_max = 0.0;
     }
 
@@ -765,6 +818,11 @@ impl JunctionDetector {
             let j = self.state.next_class;
             let k = self.idx(j);
             let (t, amp, rate) = (self.state.t_s[k], self.state.amp[k], self.state.rate[k]);
+            // Body y/z rate rotated by the integrated roll into a frame that does not roll.
+            self.state.roll_rad += self.state.wx[k] * dt;
+            let (sin_r, cos_r) = self.state.roll_rad.sin_cos();
+            let (wy, wz) = (self.state.wy[k], self.state.wz[k]);
+            let (turn_y, turn_z) = (wy * cos_r - wz * sin_r, wy * sin_r + wz * cos_r);
             // Cheap test first: the odometer look-ups run only for samples that could pass.
             let mut acc_on = thr_acc.is_some_and(|thr| {
                 amp > thr * self.min_prior_factor() && {
@@ -775,7 +833,14 @@ impl JunctionDetector {
             if fused && acc_on {
                 acc_on = self.speed_at(t).is_none_or(|v| v >= self.config.min_speed_mps);
             }
-            let gyro_on = fused && thr_gyro.is_some_and(|thr| rate > thr);
+            let hold = match self.state.open {
+                Some(o) if o.gyro_seen => self.config.bend_hold_fraction,
+                _ => 1.0,
+            };
+            let gyro_on = fused && thr_gyro.is_some_and(|thr| rate > thr * hold);
+            if fused && self.config.welds_inside_bends {
+                self.track_burst(j, t, amp, acc_on);
+            }
             if (acc_on || gyro_on) && self.state.open.is_none() {
                 self.open_at(t);
             }
@@ -783,6 +848,8 @@ impl JunctionDetector {
                 o.run_peak_amp = o.run_peak_amp.max(amp);
                 o.run_peak_rate = o.run_peak_rate.max(rate);
                 o.run_deflection += rate * dt;
+                o.run_turn[0] += turn_y * dt;
+                o.run_turn[1] += turn_z * dt;
                 if acc_on || gyro_on {
                     o.last_active = j;
                     o.t_last_active_s = t;
@@ -790,6 +857,7 @@ impl JunctionDetector {
                     o.peak_amp = o.run_peak_amp;
                     o.peak_rate = o.run_peak_rate;
                     o.deflection = o.run_deflection;
+                    o.turn = o.run_turn;
                 } else if j - o.last_active > self.sizes.gap as u64 {
                     let o = self.state.open.take().expect("open checked above");
                     self.close(o);
@@ -804,6 +872,7 @@ impl JunctionDetector {
         let d = self.state.odo.at(t_s, false).map_or(0.0, |v| v.0);
         self.state.open = Some(OpenJunction {
             t_start_s: t_s,
+            start_index: self.state.next_class,
             distance_start_m: d,
             attitude_start: self.state.att.at(t_s, true),
             last_active: self.state.next_class,
@@ -812,13 +881,108 @@ impl JunctionDetector {
             run_peak_amp: 0.0,
             run_peak_rate: 0.0,
             run_deflection: 0.0,
+            run_turn: [0.0; 2],
+            turn: [0.0; 2],
             peak_amp: 0.0,
             peak_rate: 0.0,
             deflection: 0.0,
         });
     }
 
-    fn close(&mut self, o: OpenJunction) {
+    /// Fused, accel-only: the first and last samples of the junction whose amplitude
+    /// reaches `weld_span_peak_fraction` of its peak, while they are still in the ring.
+    fn trimmed_span(&self, start_index: u64, last_active: u64, peak_amp: f64) -> Option<(f64, f64)> {
+        let frac = self.config.weld_span_peak_fraction;
+        let in_ring = self.state.n_pushed - start_index <= self.sizes.ring as u64;
+        if self.config.method != Method::Fused || frac <= 0.0 || !in_ring {
+            return None;
+        }
+        let level = frac * peak_amp;
+        let last = last_active.max(start_index);
+        let loud = |j: &u64| self.state.amp[self.idx(*j)] >= level;
+        let first = (start_index..=last).find(loud)?;
+        let end = (first..=last).rev().find(loud)?;
+        Some((self.state.t_s[self.idx(first)], self.state.t_s[self.idx(end)]))
+    }
+
+    /// Follows runs of accel exceedances on their own (see [`Self::close_burst`]).
+    fn track_burst(&mut self, j: u64, t_s: f64, amp: f64, acc_on: bool) {
+        let gap = self.sizes.gap as u64;
+        match self.state.burst.as_mut() {
+            None if acc_on => {
+                self.state.burst = Some(Burst {
+                    t_start_s: t_s,
+                    start_index: j,
+                    last_active: j,
+                    t_last_active_s: t_s,
+                    run_peak_amp: amp,
+                    peak_amp: amp,
+                });
+            }
+            None => {}
+            Some(b) => {
+                b.run_peak_amp = b.run_peak_amp.max(amp);
+                if acc_on {
+                    b.last_active = j;
+                    b.t_last_active_s = t_s;
+                    b.peak_amp = b.run_peak_amp;
+                } else if j - b.last_active > gap {
+                    let b = self.state.burst.take().expect("burst checked above");
+                    self.close_burst(b);
+                }
+            }
+        }
+    }
+
+    /// A finished burst inside the open junction is kept as a weld event, emitted if
+    /// the junction turns out a bend (or a rejected, incoherent gyro junction); an
+    /// accel-only junction reports the weld itself.
+    fn close_burst(&mut self, b: Burst) {
+        let inside = self.state.open.is_some_and(|o| b.t_start_s >= o.t_start_s);
+        let short = b.t_last_active_s - b.t_start_s <= self.config.weld_max_duration_s;
+        if !inside || !short || self.state.nested.len() >= MAX_NESTED_WELDS {
+            return;
+        }
+        let (t0, t1) = self
+            .trimmed_span(b.start_index, b.last_active, b.peak_amp)
+            .unwrap_or((b.t_start_s, b.t_last_active_s));
+        let d = |t: f64| self.state.odo.at(t, false).map_or(0.0, |v| v.0);
+        let (dh, dp) = match (self.state.att.at(t0, true), self.state.att.at(t1, true)) {
+            (Some((h0, p0)), Some((h1, p1))) => (wrap_pi(h1 - h0), p1 - p0),
+            _ => (0.0, 0.0),
+        };
+        let (d0, d1) = (d(t0), d(t1));
+        self.state.nested.push(JunctionEvent {
+            t_start_s: t0,
+            t_end_s: t1,
+            distance_start_m: d0,
+            distance_end_m: d1,
+            peak_amplitude: b.peak_amp,
+            peak_turn_rate_rad_s: 0.0,
+            deflection_rad: 0.0,
+            kind: JunctionKind::Weld,
+            heading_change_rad: dh,
+            pitch_change_rad: dp,
+        });
+    }
+
+    fn close(&mut self, mut o: OpenJunction) {
+        let trim = if o.gyro_seen {
+            None
+        } else {
+            self.trimmed_span(o.start_index, o.last_active, o.peak_amp)
+        };
+        if let Some((t0, t1)) = trim {
+            o.t_start_s = t0;
+            o.t_last_active_s = t1;
+            o.distance_start_m = self.state.odo.at(t0, false).map_or(0.0, |v| v.0);
+            o.attitude_start = self.state.att.at(t0, true);
+        }
+        let nested = std::mem::take(&mut self.state.nested);
+        if o.gyro_seen && !self.coherent_turn(&o) {
+            self.emit_nested(nested);
+            return;
+        }
         let c = &self.config;
         let t_end = o.t_last_active_s;
         let d_end = self.state.odo.at(t_end, false).map_or(0.0, |v| v.0);
@@ -848,6 +1012,25 @@ impl JunctionDetector {
             heading_change_rad: dh,
             pitch_change_rad: dp,
         });
+        // Welds inside a bend follow it (time order of starts); a junction that is not
+        // a bend reported its own weld already.
+        if kind == JunctionKind::Bend {
+            self.emit_nested(nested);
+        }
+    }
+
+    fn emit_nested(&mut self, nested: Vec<JunctionEvent>) {
+        if let Some(w) = nested.last() {
+            self.state.last_weld_distance_m = Some(0.5 * (w.distance_start_m + w.distance_end_m));
+        }
+        self.state.events.extend(nested);
+    }
+
+    /// Whether a gyro junction turned about one axis (see `bend_min_coherence`).
+    fn coherent_turn(&self, o: &OpenJunction) -> bool {
+        let c = &self.config;
+        let turn = o.turn[0].hypot(o.turn[1]);
+        turn >= c.bend_min_coherent_angle_rad && turn >= c.bend_min_coherence * o.deflection
     }
 }
 

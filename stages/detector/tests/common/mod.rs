@@ -44,6 +44,8 @@ pub struct Scenario {
     pub stalls: Vec<(f64, f64, f64)>,
     /// Vibration std at 2 m/s (m/s²), proportional to speed.
     pub vibration_mps2: f64,
+    /// Gyro vibration std at 2 m/s (rad/s), proportional to speed.
+    pub gyro_vibration_rad_s: f64,
 }
 
 impl Default for Scenario {
@@ -57,6 +59,7 @@ impl Default for Scenario {
             bends: vec![(20.0, 0.4, 4.0), (55.0, 1.5, 1.0), (95.0, 6.0, 0.5)],
             stalls: vec![(35.0, 1.5, 3.0), (75.0, 1.0, 5.0)],
             vibration_mps2: 0.15,
+            gyro_vibration_rad_s: 0.005,
         }
     }
 }
@@ -172,7 +175,7 @@ pub fn generate(sc: &Scenario, seed: u64) -> Run {
             + Vector3::new(vib[0], vib[1], vib[2]) * (sc.vibration_mps2 * vib_scale)
             + Vector3::from_fn(|_, _| accel_white * wn.sample(&mut rng));
         let w = Vector3::new(roll_rate, r * roll.sin(), r * roll.cos())
-            + Vector3::new(vib[3], vib[4], vib[5]) * (0.005 * vib_scale)
+            + Vector3::new(vib[3], vib[4], vib[5]) * (sc.gyro_vibration_rad_s * vib_scale)
             + Vector3::from_fn(|_, _| gyro_white * wn.sample(&mut rng));
         imu.push(ImuIncrement {
             t_s: t,
