@@ -2,6 +2,7 @@
 //! subcommand's work lives in its crate.
 
 mod config;
+mod feed;
 mod run;
 mod stages;
 
@@ -40,6 +41,8 @@ enum Command {
     },
     /// Run the navigation pipeline on a run folder.
     Run(run::RunArgs),
+    /// Play a run folder's sensor streams as UDP frames to `pignav run --udp ADDR`.
+    Feed(feed::FeedArgs),
     /// One stage of the pipeline as its own process (started by `pignav run`).
     #[command(hide = true)]
     Stage(run::StageArgs),
@@ -137,6 +140,7 @@ fn dispatch(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Demo { scenario, seed, keep } => run::demo(&scenario, seed, keep.as_deref(), cli.quiet),
         Command::Run(args) => run::run(&args, cli.quiet),
+        Command::Feed(args) => feed::feed(&args, cli.quiet),
         Command::Stage(_) => unreachable!("handled in main"),
         Command::Simulate { scenario, out, seed } => {
             let s = pignav_sim::load_scenario(&scenario)?;

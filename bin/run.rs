@@ -36,6 +36,10 @@ pub struct PipelineArgs {
     /// Ablation: no junction-based azimuth/pitch holds.
     #[arg(long)]
     pub no_junctions: bool,
+    /// Live ingest: bind this UDP address and take the sensor stream from its frames
+    /// (until the end-of-run frame); --input still gives run.toml, agm and features.
+    #[arg(long)]
+    pub udp: Option<std::net::SocketAddr>,
 }
 
 #[derive(clap::Args, Debug)]
@@ -86,6 +90,7 @@ fn context(args: &PipelineArgs, topo: &Topology) -> Result<StageContext> {
         smoother: args.smoother,
         junctions: !args.no_junctions,
         delay_epochs: feedback_delay(topo),
+        udp: args.udp,
     })
 }
 
@@ -116,6 +121,9 @@ fn stage_args(args: &PipelineArgs) -> Vec<String> {
     }
     if args.no_junctions {
         v.push("--no-junctions".to_owned());
+    }
+    if let Some(a) = &args.udp {
+        v.extend(["--udp".to_owned(), a.to_string()]);
     }
     v
 }
@@ -172,6 +180,16 @@ pub fn run(args: &RunArgs, quiet: bool) -> Result<()> {
             args.mode
         );
         print!("{latency_table}");
+        if p.udp.is_some() {
+            let ingest = topo
+                .stages
+                .iter()
+                .find(|s| s.kind == "ingest")
+                .map(|s| s.name.as_str());
+            if let Some(line) = ingest.and_then(|i| crate::stages::live::summary_line(&latency_dir, i)) {
+                println!("{line}");
+            }
+        }
     }
     Ok(())
 }
@@ -225,6 +243,7 @@ pub fn demo(scenario: &str, seed: u64, keep: Option<&Path>, quiet: bool) -> Resu
             speed: Speed::Max,
             smoother: SmootherMode::Full,
             no_junctions: false,
+            udp: None,
         },
         mode: Mode::Processes,
     };

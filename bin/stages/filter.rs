@@ -168,4 +168,14 @@ impl StageLogic for FilterStage {
         self.filter.finish(&mut self.outputs)?;
         self.flush(self.last_header, out)
     }
+
+    /// Updates the χ² gate refused (position = AGMs, launcher and receiver fixes).
+    fn counters(&self) -> Vec<(String, u64)> {
+        let s = self.filter.ekf().map(|e| e.stats().clone()).unwrap_or_default();
+        vec![
+            ("position_updates_rejected".into(), s.position.rejected),
+            ("odometer_updates_rejected".into(), s.odometer.rejected),
+            ("slip_exclusions".into(), s.slip_exclusions.iter().sum()),
+        ]
+    }
 }

@@ -4,10 +4,11 @@
 //! readings (`OdometerBatch`, or a watermark when the epoch has none) and the AGM
 //! passages (`AgmWire`s, then a watermark), so every consumer's merge can move on.
 
+use super::live::EventSource;
 use super::{epoch_of, StageContext};
 use anyhow::Result;
 use pignav_core::runfolder::OdometerRecord;
-use pignav_ingest::{RunReplay, SensorEvent};
+use pignav_ingest::SensorEvent;
 use pignav_topology::messages::{
     mono_now_ns, AgmWire, Header, ImuBatch, OdometerBatch, Wire, FLAG_WATERMARK,
 };
@@ -19,7 +20,7 @@ const ODOMETER: usize = 1;
 const AGM: usize = 2;
 
 pub struct IngestStage {
-    replay: RunReplay,
+    replay: EventSource,
     epoch_s: f64,
     t0_s: Option<f64>,
     speed: Option<f64>,
@@ -30,13 +31,15 @@ pub struct IngestStage {
 
 impl IngestStage {
     pub fn new(ctx: &StageContext) -> Result<Self> {
-        let replay = RunReplay::open(&ctx.run)?;
-        let wheels = replay.wheels() as u32;
+        let replay = EventSource::open(ctx)?;
+        let wheels = replay.wheels();
+        // Live frames arrive at the hardware's pace already.
+        let speed = if replay.is_live() { None } else { ctx.speed };
         Ok(Self {
             replay,
             epoch_s: ctx.config.engine.epoch_s,
             t0_s: None,
-            speed: ctx.speed,
+            speed,
             wall_start: None,
             pending: None,
             wheels,
@@ -47,7 +50,7 @@ impl IngestStage {
         if let Some(e) = self.pending.take() {
             return Ok(Some(e));
         }
-        Ok(self.replay.next().transpose()?)
+        self.replay.next().transpose()
     }
 
     /// Sleeps until `t_s` is due on the wall clock at the replay speed.
@@ -96,7 +99,12 @@ impl StageLogic for IngestStage {
                     }
                     imu.header.origin_t_s = inc.t_s;
                 }
-                SensorEvent::Odometer(rec) => push_odometer(&mut odo, &rec, out, header(rec.t))?,
+                SensorEvent::Odometer(rec) => {
+                    // Live, the frames tell the wheel count (the same on every frame).
+                    self.wheels = rec.wheels as u32;
+                    odo.wheels = self.wheels;
+                    push_odometer(&mut odo, &rec, out, header(rec.t))?
+                }
                 SensorEvent::Agm(a) => {
                     let wire = AgmWire::from_record(header(a.t), &a).map_err(anyhow::Error::msg)?;
                     out.send(AGM, wire)?;
@@ -117,6 +125,12 @@ impl StageLogic for IngestStage {
         }
         out.send(AGM, watermark::<AgmWire>(end))?;
         Ok(true)
+    }
+
+    fn counters(&self) -> Vec<(String, u64)> {
+        let mut c = vec![("imu_gaps".into(), self.replay.stats().imu_gaps)];
+        c.extend(self.replay.live_counters());
+        c
     }
 }
 

@@ -66,7 +66,12 @@ impl StageLogic for MechanizationStage {
                             self.strapdown.insert(Strapdown::new(nav0, self.config.clone()))
                         }
                     };
+                    let rejected = sd.stats().rejected();
                     let state = *sd.step(&inc);
+                    if sd.stats().rejected() > rejected {
+                        // skipped and counted: no nav state (it would repeat the last time)
+                        continue;
+                    }
                     let comp = sd.last_compensated().copied().unwrap_or(inc);
                     nav.push(NavStateWire::new(
                         &state,
@@ -84,6 +89,17 @@ impl StageLogic for MechanizationStage {
             }
             (i, m) => anyhow::bail!("mechanization: unexpected {:?} on input {i}", m.msg_type()),
         }
+    }
+
+    fn counters(&self) -> Vec<(String, u64)> {
+        let s = self.strapdown.as_ref().map(|sd| *sd.stats()).unwrap_or_default();
+        vec![
+            ("increments_rejected_non_finite".into(), s.rejected_non_finite),
+            ("increments_rejected_dt".into(), s.rejected_dt),
+            ("increments_rejected_out_of_order".into(), s.rejected_out_of_order),
+            ("increments_rejected_implausible".into(), s.rejected_implausible),
+            ("corrections_rejected".into(), s.rejected_corrections),
+        ]
     }
 }
 

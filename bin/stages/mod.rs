@@ -6,6 +6,7 @@
 mod detector;
 mod filter;
 mod ingest;
+pub mod live;
 mod mechanization;
 mod smoother;
 mod writer;
@@ -28,6 +29,8 @@ pub struct StageContext {
     pub junctions: bool,
     /// Feedback delay D (engine epochs) of the topology's correction edge.
     pub delay_epochs: u64,
+    /// Live ingest: sensor frames from this UDP address instead of the run folder's files.
+    pub udp: Option<std::net::SocketAddr>,
 }
 
 /// Epoch of an acquisition time: whole epochs since the first IMU sample.

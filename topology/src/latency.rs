@@ -13,6 +13,9 @@ use std::path::Path;
 /// Header of `summary.csv`.
 pub const SUMMARY_HEADER: &str = "stage,metric,count,p50,p90,p99,p99.9,max";
 
+/// Header of `counters.csv` and `<stage>.counters.csv`.
+pub const COUNTERS_HEADER: &str = "stage,counter,value";
+
 /// Highest trackable value: 60 s in ns (larger values are clamped).
 const MAX_NS: u64 = 60_000_000_000;
 
@@ -189,7 +192,8 @@ pub fn percentile_distribution(h: &Histogram<u64>) -> String {
 }
 
 /// Reads every `<stage>.summary.csv` in `dir` (topology order) and writes `summary.csv`
-/// with an `end_to_end,age` row copied from the first sink's age. Returns the rows.
+/// with an `end_to_end,age` row copied from the first sink's age, and `counters.csv`
+/// (see [`write_counters`]). Returns the latency rows.
 pub fn write_summary(dir: &Path, stages: &[&str], sinks: &[&str]) -> Result<Vec<SummaryRow>, String> {
     let mut rows = Vec::new();
     for st in stages {
@@ -216,6 +220,49 @@ pub fn write_summary(dir: &Path, stages: &[&str], sinks: &[&str]) -> Result<Vec<
     }
     let out = dir.join("summary.csv");
     std::fs::write(&out, summary_csv(&rows)).map_err(|e| format!("{}: {e}", out.display()))?;
+    write_counters(dir, stages)?;
+    Ok(rows)
+}
+
+/// Writes `<stage>.counters.csv` (header [`COUNTERS_HEADER`], one row per counter) into `dir`.
+pub fn write_stage_counters(dir: &Path, stage: &str, counters: &[(String, u64)]) -> std::io::Result<()> {
+    std::fs::create_dir_all(dir)?;
+    let mut s = String::from(COUNTERS_HEADER);
+    s.push('\n');
+    for (name, value) in counters {
+        let _ = writeln!(s, "{stage},{name},{value}");
+    }
+    std::fs::write(dir.join(format!("{stage}.counters.csv")), s)
+}
+
+/// Concatenates every `<stage>.counters.csv` present in `dir` (topology order) into
+/// `counters.csv`. Returns `(stage, counter, value)` rows.
+pub fn write_counters(dir: &Path, stages: &[&str]) -> Result<Vec<(String, String, u64)>, String> {
+    let mut rows = Vec::new();
+    for st in stages {
+        let p = dir.join(format!("{st}.counters.csv"));
+        let file = p.display().to_string();
+        let Ok(text) = std::fs::read_to_string(&p) else {
+            continue;
+        };
+        for (k, line) in text.lines().enumerate().skip(1) {
+            let f: Vec<&str> = line.split(',').collect();
+            let [stage, name, value] = f[..] else {
+                return Err(format!("{file}:{}: expected 3 fields, got {}", k + 1, f.len()));
+            };
+            let value = value
+                .parse::<u64>()
+                .map_err(|e| format!("{file}:{}: field 'value': {e}", k + 1))?;
+            rows.push((stage.to_string(), name.to_string(), value));
+        }
+    }
+    let mut s = String::from(COUNTERS_HEADER);
+    s.push('\n');
+    for (stage, name, value) in &rows {
+        let _ = writeln!(s, "{stage},{name},{value}");
+    }
+    let out = dir.join("counters.csv");
+    std::fs::write(&out, s).map_err(|e| format!("{}: {e}", out.display()))?;
     Ok(rows)
 }
 

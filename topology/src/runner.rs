@@ -1,7 +1,7 @@
 //! Running a topology: all stages as threads of one process (crossbeam), or one stage
 //! as its own process (iceoryx2). Both call the same [`run_stage`].
 
-use crate::latency::StageLatency;
+use crate::latency::{write_stage_counters, StageLatency};
 use crate::messages::{services, Message};
 use crate::spec::{StageSpec, Topology};
 use crate::stage::{run_stage, LoopConfig, StageError, StageLogic, StageReport};
@@ -38,12 +38,35 @@ impl Default for RunOptions {
     }
 }
 
-fn finish_latency(lat: &StageLatency, opts: &RunOptions) -> Result<(), StageError> {
+/// Environment variable the supervisor sets: how often this stage was restarted.
+pub const ENV_RESTARTS: &str = "PIGNAV_RESTARTS";
+
+/// Writes the latency files and `<stage>.counters.csv`: the loss counters, `restarts`
+/// and the logic's recoveries (each nonzero loss or recovery is logged as a warning).
+fn finish_stage(
+    lat: &StageLatency,
+    rep: &StageReport,
+    logic: &dyn StageLogic,
+    restarts: u64,
+    opts: &RunOptions,
+) -> Result<(), StageError> {
+    let recoveries = logic.counters();
+    if rep.total_loss() > 0 {
+        tracing::warn!(stage = %rep.stage, gaps = ?rep.gaps, resets = ?rep.resets, lost = ?rep.lost, "messages lost");
+    }
+    for (name, n) in recoveries.iter().filter(|c| c.1 > 0) {
+        tracing::warn!("stage {}: recovered from bad input: {name} = {n}", rep.stage);
+    }
+    let mut counters = rep.loss_counters();
+    counters.push(("restarts".into(), restarts));
+    counters.extend(recoveries);
     if let Some(d) = &opts.latency_dir {
-        lat.write(d).map_err(|e| StageError::Logic {
+        let io = |e: std::io::Error| StageError::Logic {
             stage: lat.stage.clone(),
             source: anyhow::anyhow!("{}: cannot write latency files: {e}", d.display()),
-        })?;
+        };
+        lat.write(d).map_err(io)?;
+        write_stage_counters(d, &rep.stage, &counters).map_err(io)?;
     }
     Ok(())
 }
@@ -121,7 +144,7 @@ pub fn run_threads(
                 if r.is_err() {
                     stop.stop();
                 }
-                r.and_then(|rep| finish_latency(&lat, opts).map(|_| rep))
+                r.and_then(|rep| finish_stage(&lat, &rep, logic.as_ref(), 0, opts).map(|_| rep))
             }));
         }
         handles
@@ -137,19 +160,35 @@ pub fn run_threads(
             })
             .collect()
     });
-    // Report the root cause, not the shutdowns it triggered in other stages.
+    // Report the root cause, not the shutdowns and hang-ups it triggered in other stages.
     let mut reports = Vec::new();
     let mut first_shutdown = None;
     for r in results {
         match r {
             Ok(rep) => reports.push(rep),
-            Err(e) if e.is_shutdown() => first_shutdown = first_shutdown.or(Some(e)),
+            Err(e) if e.is_shutdown() || is_hang_up(&e) => first_shutdown = first_shutdown.or(Some(e)),
             Err(e) => return Err(e),
         }
     }
     match first_shutdown {
         Some(e) => Err(e),
         None => Ok(reports),
+    }
+}
+
+/// A channel closed because the stage at its other end stopped: in threads mode always
+/// the consequence of that stage's own error, never a root cause.
+fn is_hang_up(e: &StageError) -> bool {
+    let hang_up = |t: &TransportError| {
+        matches!(
+            t,
+            TransportError::Disconnected(_) | TransportError::ConsumerGone(_)
+        )
+    };
+    match e {
+        StageError::Transport(t) => hang_up(t),
+        StageError::Logic { source, .. } => source.downcast_ref::<TransportError>().is_some_and(hang_up),
+        StageError::Contract { .. } => false,
     }
 }
 
@@ -184,7 +223,11 @@ pub fn run_stage_process(
         stop: opts.stop.clone(),
     };
     let rep = run_stage(spec, logic, ins, outs, &mut lat, &cfg)?;
-    finish_latency(&lat, opts)?;
+    let restarts = std::env::var(ENV_RESTARTS)
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(0);
+    finish_stage(&lat, &rep, logic, restarts, opts)?;
     Ok(rep)
 }
 

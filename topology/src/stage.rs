@@ -43,6 +43,13 @@ pub trait StageLogic {
     fn produce(&mut self, _out: &mut Outputs<'_>) -> anyhow::Result<bool> {
         Ok(false)
     }
+    /// Recoveries from bad input (samples skipped, updates gated out, gaps bridged) as
+    /// `(name, count)`, asked once after the stage ended. The runner writes them with
+    /// the loss counters to `<stage>.counters.csv` and logs each nonzero one, so a
+    /// recovery is never silent.
+    fn counters(&self) -> Vec<(String, u64)> {
+        Vec::new()
+    }
 }
 
 /// Outputs of a stage as the logic sees them.
@@ -122,6 +129,18 @@ pub struct StageReport {
 impl StageReport {
     pub fn total_loss(&self) -> u64 {
         self.gaps.iter().sum::<u64>() + self.lost.iter().sum::<u64>() + self.resets.iter().sum::<u64>()
+    }
+    /// The transport counters as `(name, count)`: `dropped` (= [`Self::total_loss`]),
+    /// `gaps`, `resets`, `lost`, `unapplied_feedback`.
+    pub fn loss_counters(&self) -> Vec<(String, u64)> {
+        let sum = |v: &[u64]| v.iter().sum::<u64>();
+        vec![
+            ("dropped".into(), self.total_loss()),
+            ("gaps".into(), sum(&self.gaps)),
+            ("resets".into(), sum(&self.resets)),
+            ("lost".into(), sum(&self.lost)),
+            ("unapplied_feedback".into(), self.unapplied_feedback),
+        ]
     }
 }
 

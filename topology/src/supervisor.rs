@@ -7,8 +7,11 @@
 //!   `PIGNAV_STAGE`, `PIGNAV_RESTARTS` in its environment.
 //! * Liveness: child exit status (polled) plus iceoryx2 dead-node detection of the
 //!   run's nodes (cleaned at once so producers stop waiting on a dead consumer).
-//! * A child that exits non-zero is restarted after `backoff_ms`, at most
-//!   `max_restarts` times (counted per stage); beyond that the run is aborted. With
+//! * A child that dies (a signal, or an exit code other than 0 and
+//!   [`EXIT_FAILED`]) is restarted after `backoff_ms`, at most
+//!   `max_restarts` times (counted per stage); beyond that the run is aborted. A child
+//!   that exits with [`EXIT_FAILED`] reported an error of its own (bad input, bad
+//!   config): the run is aborted at once, since a deterministic replay fails the same way. With
 //!   `scope = "run"` (default) every stage is stopped and the whole run is started
 //!   again (deterministic replay, so the output stays complete); `scope = "stage"`
 //!   restarts only the dead stage (lossy, see [`RestartScope`]).
@@ -16,6 +19,7 @@
 //!   wait (SIGKILL after a grace period), final dead-node cleanup.
 
 use crate::messages::services;
+use crate::runner::EXIT_FAILED;
 use crate::spec::{RestartScope, StageSpec, Topology};
 use crate::transport::{install_signal_handler, ipc, StopFlag};
 use iceoryx2::node::NodeView;
@@ -247,6 +251,11 @@ pub fn supervise(topo: &Topology, cfg: &SupervisorConfig) -> std::io::Result<Sup
                     s.last = Some(st);
                     if st.success() {
                         s.done = true;
+                    } else if st.code() == Some(EXIT_FAILED) {
+                        failure = Some(format!(
+                            "stage '{}' failed ({st}; not restarted: the error repeats on replay)",
+                            s.spec.name
+                        ));
                     } else if s.restarts < s.spec.restart.max_restarts {
                         crashed = true;
                         s.restarts += 1;
@@ -332,7 +341,7 @@ fn spawn(s: &mut Slot, cfg: &SupervisorConfig) -> std::io::Result<()> {
         .args(&args)
         .env("PIGNAV_RUN_ID", &cfg.run_id)
         .env("PIGNAV_STAGE", &s.spec.name)
-        .env("PIGNAV_RESTARTS", s.restarts.to_string())
+        .env(crate::runner::ENV_RESTARTS, s.restarts.to_string())
         .spawn()
         .map_err(|e| {
             std::io::Error::new(

@@ -4,6 +4,12 @@
 //! `agm.csv`) as streams and emits one time-ordered stream of [`SensorEvent`]s: IMU
 //! increments, odometer readings and AGM passages. Equal timestamps are ordered IMU,
 //! odometer, AGM, so the order never depends on anything but the files.
+//!
+//! Live acquisition: [`udp`] is the binary frame layout the hardware sends over UDP, and
+//! [`live::LiveReplay`] turns a bound socket's frames into the same event stream.
+
+pub mod live;
+pub mod udp;
 
 use pignav_core::imu::{ImuIncrement, IncrementBuilder};
 use pignav_core::runfolder::{AgmRecord, ImuGap, ImuReader, OdometerReader, OdometerRecord, RunFolder};
@@ -164,13 +170,13 @@ impl Iterator for RunReplay {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use std::fs;
 
     const RUN_TOML: &str = "format_version = 1\n[start]\nlat = 45.0\nlon = -75.0\nh = 80.0\nheading = 90.0\nheading_std = 0.5\nstatic_s = 1.0\n[imu]\ngyro_arw = 0.3\ngyro_bias_instability = 5\ngyro_bias_tau = 300\naccel_vrw = 0.05\naccel_bias_instability = 50\naccel_bias_tau = 300\n[odometer]\nscale_std = 0.01\nnoise_std = 0.02\n[agm]\nposition_std = 0.1\n";
 
-    fn folder(imu: &str, odo: &str, agm: Option<&str>) -> (tempfile::TempDir, RunFolder) {
+    pub(crate) fn folder(imu: &str, odo: &str, agm: Option<&str>) -> (tempfile::TempDir, RunFolder) {
         let d = tempfile::tempdir().unwrap();
         fs::write(d.path().join("run.toml"), RUN_TOML).unwrap();
         fs::write(d.path().join("imu.csv"), imu).unwrap();

@@ -7,10 +7,19 @@
 //! track. A weld sits at the middle of its span in time; its distance and coordinates are
 //! the track's, interpolated there.
 //!
-//! Curvature: least-squares slopes of heading ψ(s) (unwrapped) and pitch θ(s) against
-//! along-pipe distance s over each joint, κ_h = dψ/ds·cos θ, κ_v = dθ/ds (curvature of a
-//! space curve in heading/pitch form, Frenet–Serret). Bending strain ε = κ·D/2 (beam
-//! theory, outer fibre) with κ = √(κ_h² + κ_v²).
+//! Curvature is the joint's mean: the change of the tangent between its two ends over its
+//! length, κ_h = Δψ·cos θ̄ / L, κ_v = Δθ / L (ψ heading unwrapped, θ pitch, θ̄ the joint's
+//! mean pitch; Frenet–Serret in heading/pitch form, integrated along the joint). For a
+//! uniform arc that is 1/R; for a joint holding a short factory bend (0.5 m of a 12 m
+//! joint) it is bend angle / joint length whatever the bend's place in the joint, which a
+//! least-squares slope of ψ(s) is not (a step of Δ at distance a into a joint of length L
+//! has slope 6Δ·a(L−a)/L³: 1.5·Δ/L mid-joint, 0 at the ends). A 3D bend's own 1/R is not
+//! resolvable at the track's epoch spacing and is no per-joint quantity. Bending strain
+//! ε = κ·D/2 (beam theory, outer fibre) with κ = √(κ_h² + κ_v²).
+//!
+//! A junction is a weld when its span along the pipe is short and it turns little (a field
+//! bend of under 2° is a junction too, but one metres long) or lies inside a bend's span
+//! (a weld in a factory bend, whose reported turn is the bend's across the weld).
 
 use crate::features::lerp_row;
 use pignav_core::attitude::wrap_deg_360;
@@ -30,8 +39,13 @@ pub struct TallyConfig {
     /// line has κ ≈ 1/(3·0.168 m) ≈ 2000 /km, a field bend of 3° over 12 m ≈ 4.4 /km.
     pub bend_threshold_per_km: f64,
     /// A junction counts as a girth weld when both its heading and pitch change stay
-    /// below this (deg); larger ones are bends and fall inside a joint. Default 2°.
+    /// below this (deg); larger ones are bends and fall inside a joint (a short junction
+    /// inside a bend's span is a weld whatever it turns). Default 2°.
     pub weld_max_angle_change_deg: f64,
+    /// ... and its span along the pipe (m) stays below this; a field bend turning less than
+    /// the angle limit spans metres. Default 2 m (a weld's jolt spans 0.1 m of path, the
+    /// detector reports ≤ 0.5 m; the shortest field bends span ≥ 7 m).
+    pub weld_max_span_m: f64,
 }
 
 impl Default for TallyConfig {
@@ -39,6 +53,7 @@ impl Default for TallyConfig {
         Self {
             bend_threshold_per_km: 5.0,
             weld_max_angle_change_deg: 2.0,
+            weld_max_span_m: 2.0,
         }
     }
 }
@@ -69,14 +84,27 @@ impl Weld {
     }
 }
 
-/// The junctions that are welds (small angle change), per `config`.
+/// The junctions that are welds, per `config`: short ones that turn little, and short
+/// ones inside a turning junction's span (the detector reports a weld inside a bend as a
+/// junction of its own, whose angle change is the bend's turn across the weld).
 pub fn welds_from_junctions(junctions: &[JunctionRow], config: &TallyConfig) -> Vec<Weld> {
+    let turns = |j: &JunctionRow| {
+        j.heading_change.abs() >= config.weld_max_angle_change_deg
+            || j.pitch_change.abs() >= config.weld_max_angle_change_deg
+    };
+    let bends: Vec<&JunctionRow> = junctions.iter().filter(|j| turns(j)).collect();
+    let inside_a_bend = |j: &JunctionRow| {
+        bends.iter().any(|b| {
+            !std::ptr::eq(*b, j)
+                && b.t_start <= j.t_start
+                && j.t_end <= b.t_end
+                && b.t_end - b.t_start > j.t_end - j.t_start
+        })
+    };
     junctions
         .iter()
-        .filter(|j| {
-            j.heading_change.abs() < config.weld_max_angle_change_deg
-                && j.pitch_change.abs() < config.weld_max_angle_change_deg
-        })
+        .filter(|j| (j.distance_end - j.distance_start).abs() < config.weld_max_span_m)
+        .filter(|j| !turns(j) || inside_a_bend(j))
         .map(Weld::from)
         .collect()
 }
@@ -88,7 +116,7 @@ pub struct TallySummary {
     pub bends: usize,
     /// Welds outside the track's time span, left out.
     pub welds_outside_track: usize,
-    /// Joints with fewer than two distinct distances: curvature reported as 0.
+    /// Joints of no length: curvature reported as 0.
     pub degenerate_joints: usize,
     /// No outer diameter: every strain is 0.
     pub strain_unknown: bool,
@@ -134,7 +162,7 @@ impl Fit {
 /// One joint being accumulated.
 #[derive(Debug, Clone, Copy)]
 struct OpenJoint {
-    start: TrajectoryRow,
+    start: Epoch,
     fit: Fit,
 }
 
@@ -157,7 +185,7 @@ impl Builder {
     fn add(&mut self, e: &Epoch) {
         if let Some(j) = &mut self.open {
             j.fit.add(
-                e.row.distance - j.start.distance,
+                e.row.distance - j.start.row.distance,
                 e.psi_rad,
                 e.row.pitch.to_radians(),
             );
@@ -168,33 +196,38 @@ impl Builder {
     fn close(&mut self, end: &Epoch, reopen: bool) {
         self.add(end);
         if let Some(j) = self.open.take() {
-            let row = self.joint_row(&j, &end.row);
+            let row = self.joint_row(&j, end);
             self.rows.push(row);
         }
         if reopen {
             self.open = Some(OpenJoint {
-                start: end.row,
+                start: *end,
                 fit: Fit::default(),
             });
             self.add(end);
         }
     }
 
-    fn joint_row(&mut self, j: &OpenJoint, end: &TrajectoryRow) -> TallyRow {
+    fn joint_row(&mut self, j: &OpenJoint, end: &Epoch) -> TallyRow {
         let f = &j.fit;
-        let (dpsi, dtheta) = f.slopes().unwrap_or_else(|| {
-            self.summary.degenerate_joints += 1;
-            (0.0, 0.0)
-        });
+        let start = &j.start.row;
+        let length = end.row.distance - start.distance;
         // Heading and pitch of the joint: the fitted lines at the joint's middle, so that
         // uneven sampling (a stop, the weld points) does not pull them to one end.
-        let length = end.distance - j.start.distance;
+        let (dpsi_fit, dtheta_fit) = f.slopes().unwrap_or((0.0, 0.0));
         let s_bar = f.s / f.n;
-        let mean_psi = f.psi / f.n + dpsi * (0.5 * length - s_bar);
-        let mean_theta = f.theta / f.n + dtheta * (0.5 * length - s_bar);
-        // Curvature of the centreline from heading/pitch rates along s (Frenet–Serret).
-        let k_h = dpsi * mean_theta.cos();
-        let k_v = dtheta;
+        let mean_psi = f.psi / f.n + dpsi_fit * (0.5 * length - s_bar);
+        let mean_theta = f.theta / f.n + dtheta_fit * (0.5 * length - s_bar);
+        // Mean curvature: the tangent's turn between the joint's ends over its length
+        // (Frenet–Serret, κ_h = dψ/ds·cos θ, κ_v = dθ/ds, integrated over the joint).
+        let (k_h, k_v) = if length > 1e-6 {
+            let dpsi = end.psi_rad - j.start.psi_rad;
+            let dtheta = (end.row.pitch - start.pitch).to_radians();
+            (dpsi * mean_theta.cos() / length, dtheta / length)
+        } else {
+            self.summary.degenerate_joints += 1;
+            (0.0, 0.0)
+        };
         let k = k_h.hypot(k_v);
         let bend = k * 1000.0 >= self.config.bend_threshold_per_km;
         self.summary.bends += usize::from(bend);
@@ -202,11 +235,11 @@ impl Builder {
         let strain_pct = self.d_m.map_or(0.0, |d| k * d / 2.0 * 100.0);
         TallyRow {
             joint: self.rows.len() as u64 + 1,
-            distance: j.start.distance,
+            distance: start.distance,
             length,
-            lat: j.start.lat,
-            lon: j.start.lon,
-            h: j.start.h,
+            lat: start.lat,
+            lon: start.lon,
+            h: start.h,
             heading: wrap_deg_360(mean_psi.to_degrees()),
             pitch: mean_theta.to_degrees(),
             curv_h: k_h * 1000.0,
@@ -255,7 +288,7 @@ pub fn build_tally(
                 psi_rad: row.heading.to_radians(),
             };
             b.open = Some(OpenJoint {
-                start: row,
+                start: first,
                 fit: Fit::default(),
             });
             b.add(&first);
@@ -289,7 +322,7 @@ pub fn build_tally(
     b.summary.welds_outside_track += weld_t.len() - next_weld;
     // The last epoch was already added; close without adding it twice.
     if let Some(j) = b.open.take() {
-        let row = b.joint_row(&j, &last.row);
+        let row = b.joint_row(&j, &last);
         b.rows.push(row);
     }
     b.summary.joints = b.rows.len();
@@ -364,13 +397,20 @@ mod tests {
     /// The line with a deterministic attitude ripple of `noise_deg` amplitude (a stand-in
     /// for estimation noise: period 0.7 m, incommensurate with the 12 m joints).
     fn write_noisy_track(path: &Path, length_m: f64, noise_deg: f64) {
+        write_line(path, length_m, |s| {
+            let (heading, pitch) = attitude_at(s);
+            let ripple = noise_deg * (s * std::f64::consts::TAU / 0.7).sin();
+            (wrap_deg_360(heading + ripple), pitch - ripple)
+        });
+    }
+
+    /// A track sampled every `STEP_M` with heading and pitch (deg) from `attitude(s)`.
+    fn write_line(path: &Path, length_m: f64, attitude: impl Fn(f64) -> (f64, f64)) {
         let n = (length_m / STEP_M).round() as usize;
         let rows: Vec<TrajectoryRow> = (0..=n)
             .map(|i| {
                 let s = i as f64 * STEP_M;
-                let (heading, pitch) = attitude_at(s);
-                let ripple = noise_deg * (s * std::f64::consts::TAU / 0.7).sin();
-                let (heading, pitch) = (wrap_deg_360(heading + ripple), pitch - ripple);
+                let (heading, pitch) = attitude(s);
                 TrajectoryRow {
                     t: s / SPEED_MPS,
                     distance: s,
@@ -530,5 +570,92 @@ mod tests {
             assert!(r.curv_h.hypot(r.curv_v) < 0.5, "{r:?}");
             assert!(!r.bend);
         }
+    }
+
+    /// A 45° factory bend of radius 3 D (arc 0.40 m) turning right across north, starting
+    /// `a_m` into the 12-24 m joint.
+    fn bend_at(a_m: f64) -> impl Fn(f64) -> (f64, f64) {
+        const ANGLE_DEG: f64 = 45.0;
+        let arc_m = ANGLE_DEG.to_radians() * 3.0 * D_M;
+        move |s| {
+            let turned = ((s - 12.0 - a_m) / arc_m).clamp(0.0, 1.0) * ANGLE_DEG;
+            (wrap_deg_360(340.0 + turned), 2.0)
+        }
+    }
+
+    #[test]
+    fn a_short_bend_counts_its_angle_over_the_joint_length_wherever_it_sits() {
+        // Joint-mean curvature = 45° / 12 m, cos(2°) of it horizontal, for the bend near
+        // either weld or mid-joint (a least-squares slope of ψ(s) gives 6Δ·a(L−a)/L³: 46 %
+        // of that at a = 1 m, 150 % mid-joint).
+        let want = 45f64.to_radians() * 2f64.to_radians().cos() / 12.0 * 1000.0;
+        for a_m in [0.7, 5.8, 10.9] {
+            let dir = tempfile::tempdir().unwrap();
+            let track = dir.path().join("smoothed.csv");
+            write_line(&track, 36.0, bend_at(a_m));
+            let welds: Vec<Weld> = [12.0, 24.0].map(weld_at).to_vec();
+            let (rows, summary) = build_tally(&welds, &track, Some(D_M), &TallyConfig::default()).unwrap();
+            assert_eq!(rows.len(), 3);
+            let r = &rows[1];
+            assert!(
+                (r.curv_h - want).abs() < 1e-6 * want,
+                "bend at {a_m} m: {r:?}, want {want}"
+            );
+            assert!(r.curv_v.abs() < 1e-9, "{r:?}");
+            assert!(r.bend && !rows[0].bend && !rows[2].bend);
+            assert_eq!(summary.bends, 1);
+            for straight in [&rows[0], &rows[2]] {
+                assert!(straight.curv_h.abs() < 1e-9, "{straight:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn a_long_junction_under_the_angle_limit_is_a_field_bend_not_a_weld() {
+        let j = |span_m: f64| JunctionRow {
+            t_start: 100.0,
+            t_end: 100.0 + span_m / 2.0,
+            distance_start: 200.0,
+            distance_end: 200.0 + span_m,
+            heading_change: -1.6,
+            pitch_change: 0.0,
+        };
+        // The 0.45 m span is the longest weld the detector reported on pipeline-short; the
+        // 7.8 m one a 0.6° field bend it reported there.
+        let welds = welds_from_junctions(&[j(0.06), j(0.45), j(7.8), j(10.8)], &TallyConfig::default());
+        assert_eq!(welds, vec![Weld::from(&j(0.06)), Weld::from(&j(0.45))]);
+    }
+
+    #[test]
+    fn a_weld_inside_a_factory_bend_is_a_weld() {
+        // As the detector reported them on a simulated 45° bend with a weld 0.2 m into it:
+        // the bend over 0.29 s, the weld inside it turning 20° across its 0.07 s.
+        let bend = JunctionRow {
+            t_start: 321.0075,
+            t_end: 321.295,
+            distance_start: 671.776,
+            distance_end: 672.532,
+            heading_change: 45.0,
+            pitch_change: 0.0,
+        };
+        let weld = JunctionRow {
+            t_start: 321.135,
+            t_end: 321.2025,
+            distance_start: 672.111,
+            distance_end: 672.286,
+            heading_change: 19.96,
+            pitch_change: 0.0,
+        };
+        let lone = JunctionRow {
+            t_start: 400.0,
+            t_end: 400.07,
+            ..weld
+        };
+        let welds = welds_from_junctions(&[bend, weld, lone], &TallyConfig::default());
+        assert_eq!(
+            welds,
+            vec![Weld::from(&weld)],
+            "the bend and a lone 20° turn are no welds"
+        );
     }
 }

@@ -1,0 +1,102 @@
+//! Where the ingest stage's sensor events come from: the run folder's files
+//! ([`RunReplay`]) or, with `pignav run --udp ADDR`, live frames on a UDP socket
+//! ([`LiveReplay`]). Both give the same `SensorEvent` stream, so nothing downstream of
+//! the ingest knows which it is.
+
+use super::StageContext;
+use anyhow::{Context, Result};
+use pignav_ingest::live::{LiveConfig, LiveReplay};
+use pignav_ingest::{IngestStats, RunReplay, SensorEvent};
+use std::path::Path;
+
+pub enum EventSource {
+    Files(Box<RunReplay>),
+    Live(Box<LiveReplay>),
+}
+
+impl EventSource {
+    /// Live when the context names a UDP address (the socket is bound here, so frames
+    /// sent after the "listening" line on stderr are received).
+    pub fn open(ctx: &StageContext) -> Result<Self> {
+        let Some(addr) = ctx.udp else {
+            return Ok(Self::Files(Box::new(RunReplay::open(&ctx.run)?)));
+        };
+        let live = LiveReplay::bind(addr, &LiveConfig::default())
+            .with_context(|| format!("--udp {addr}: cannot bind"))?;
+        eprintln!(
+            "live ingest: listening on {} (SO_RCVBUF {} bytes)",
+            live.local_addr(),
+            live.stats().recv_buffer_bytes
+        );
+        Ok(Self::Live(Box::new(live)))
+    }
+
+    pub fn is_live(&self) -> bool {
+        matches!(self, Self::Live(_))
+    }
+
+    /// Odometer wheels when known up front (files); 0 live, where the frames tell.
+    pub fn wheels(&self) -> u32 {
+        match self {
+            Self::Files(r) => r.wheels() as u32,
+            Self::Live(_) => 0,
+        }
+    }
+
+    pub fn stats(&self) -> IngestStats {
+        match self {
+            Self::Files(r) => r.stats(),
+            Self::Live(_) => IngestStats::default(),
+        }
+    }
+
+    /// The live losses as stage counters (`<stage>.counters.csv`); none for files.
+    pub fn live_counters(&self) -> Vec<(String, u64)> {
+        let Self::Live(live) = self else {
+            return Vec::new();
+        };
+        let s = live.stats();
+        vec![
+            (LOST.into(), s.lost),
+            ("live_gaps".into(), s.gaps),
+            ("live_queue_dropped".into(), s.queue_dropped),
+            ("live_malformed".into(), s.malformed),
+            ("live_rejected".into(), s.rejected),
+            ("live_no_end_of_run".into(), u64::from(!s.end_of_run)),
+        ]
+    }
+}
+
+const LOST: &str = "live_lost";
+
+impl Iterator for EventSource {
+    type Item = Result<SensorEvent>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        match self {
+            Self::Files(r) => r.next().map(|e| e.map_err(anyhow::Error::from)),
+            Self::Live(l) => l.next().map(|e| e.context("live ingest: socket")),
+        }
+    }
+}
+
+/// The run-summary line of a live run, from the ingest stage's counters file in `latency_dir`.
+pub fn summary_line(latency_dir: &Path, ingest_stage: &str) -> Option<String> {
+    let text = std::fs::read_to_string(latency_dir.join(format!("{ingest_stage}.counters.csv"))).ok()?;
+    let counters: Vec<(&str, &str)> = text
+        .lines()
+        .skip(1)
+        .filter_map(|l| {
+            let mut f = l.split(',').skip(1);
+            Some((f.next()?, f.next()?))
+        })
+        .filter(|(name, _)| name.starts_with("live_"))
+        .collect();
+    let lost = counters.iter().find(|(n, _)| *n == LOST)?.1;
+    let rest: Vec<String> = counters
+        .iter()
+        .filter(|(n, _)| *n != LOST)
+        .map(|(n, v)| format!("{} {v}", n.trim_start_matches("live_").replace('_', " ")))
+        .collect();
+    Some(format!("live ingest: {lost} frames lost ({})", rest.join(", ")))
+}

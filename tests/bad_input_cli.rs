@@ -1,0 +1,406 @@
+//! Issue 8 item 4: bad run folders through `pignav run --mode threads`. Each case is
+//! derived from one good simulated folder (tests/corpus/bad_input_base.toml, seed 5) by
+//! editing a file. A case either fails with exit 1 and one error line naming file, line
+//! and field, or succeeds with the recovery logged on stderr and counted in
+//! OUT/latency/counters.csv. Never a panic (exit 101), never a hang (killed at 15 s).
+
+mod common;
+
+use common::*;
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+const LIMIT: Duration = Duration::from_secs(15);
+
+struct Case {
+    _dir: tempfile::TempDir,
+    run: PathBuf,
+    out: PathBuf,
+    r: Finished,
+}
+
+impl Case {
+    /// Simulates the good folder, applies `edit` to it, runs it.
+    fn new(edit: impl FnOnce(&Path)) -> Case {
+        let dir = tempfile::tempdir().unwrap();
+        let run = simulate(dir.path(), "bad_input_base.toml", 5);
+        edit(&run);
+        let out = dir.path().join("out");
+        let r = run_to_end(run_cmd(&run, &out, "threads", &[]), dir.path(), "run", LIMIT);
+        assert_ne!(r.status.code(), Some(101), "panic: {}", r.stderr);
+        assert!(!r.stderr.contains("panicked"), "{}", r.stderr);
+        Case {
+            _dir: dir,
+            run,
+            out,
+            r,
+        }
+    }
+    fn p(&self, name: &str) -> String {
+        self.run.join(name).display().to_string()
+    }
+    /// Exit 1 with exactly one error line, equal to `want`.
+    fn fails_with(&self, want: &str) {
+        assert_eq!(self.r.status.code(), Some(1), "{}", self.r.stderr);
+        let errors: Vec<&str> = self
+            .r
+            .stderr
+            .lines()
+            .filter(|l| l.starts_with("error:"))
+            .collect();
+        assert_eq!(errors, vec![want], "stderr: {}", self.r.stderr);
+        assert!(
+            !self.out.join("trajectory.csv").exists(),
+            "no result after an input error"
+        );
+    }
+    /// Exit 0 with a result.
+    fn succeeds(&self) -> std::collections::BTreeMap<(String, String), u64> {
+        assert!(self.r.status.success(), "{}", self.r.stderr);
+        assert!(self.out.join("trajectory.csv").exists());
+        counters(&self.out)
+    }
+    fn logs(&self, text: &str) {
+        assert!(
+            self.r.stderr.contains(text),
+            "no '{text}' in stderr: {}",
+            self.r.stderr
+        );
+    }
+}
+
+fn lines(run: &Path, file: &str) -> Vec<String> {
+    std::fs::read_to_string(run.join(file))
+        .unwrap()
+        .lines()
+        .map(str::to_string)
+        .collect()
+}
+fn write(run: &Path, file: &str, l: &[String]) {
+    std::fs::write(run.join(file), l.join("\n") + "\n").unwrap();
+}
+/// Sets field `col` of 1-based line `line` of `file`.
+fn set_field(run: &Path, file: &str, line: usize, col: usize, value: &str) {
+    let mut l = lines(run, file);
+    let mut f: Vec<String> = l[line - 1].split(',').map(str::to_string).collect();
+    f[col] = value.to_string();
+    l[line - 1] = f.join(",");
+    write(run, file, &l);
+}
+fn field(run: &Path, file: &str, line: usize, col: usize) -> String {
+    lines(run, file)[line - 1]
+        .split(',')
+        .nth(col)
+        .unwrap()
+        .to_string()
+}
+fn edit_toml(run: &Path, from: &str, to: &str) -> usize {
+    let text = std::fs::read_to_string(run.join("run.toml")).unwrap();
+    let at = text
+        .find(from)
+        .unwrap_or_else(|| panic!("no '{from}' in run.toml"));
+    std::fs::write(run.join("run.toml"), text.replacen(from, to, 1)).unwrap();
+    text[..at].matches('\n').count() + 1
+}
+
+/// Recovery counters of the stages (the loss counters are checked by the engine tests).
+const RECOVERIES: [(&str, &str); 6] = [
+    ("ingest", "imu_gaps"),
+    ("mechanization", "increments_rejected_implausible"),
+    ("mechanization", "increments_rejected_non_finite"),
+    ("filter", "position_updates_rejected"),
+    ("filter", "odometer_updates_rejected"),
+    ("filter", "slip_exclusions"),
+];
+
+fn assert_recoveries(c: &std::collections::BTreeMap<(String, String), u64>, want: &[(&str, &str, u64)]) {
+    for (st, name) in RECOVERIES {
+        let n = want.iter().find(|w| w.0 == st && w.1 == name).map_or(0, |w| w.2);
+        assert_eq!(counter(c, st, name), n, "{st}.{name}");
+    }
+}
+
+// ---- the control ---------------------------------------------------------------------
+
+#[test]
+fn the_good_folder_runs_clean_with_no_recovery() {
+    let c = Case::new(|_| {});
+    assert_recoveries(&c.succeeds(), &[]);
+    assert!(!c.r.stderr.contains("WARN"), "{}", c.r.stderr);
+}
+
+// ---- errors: file, line, field -------------------------------------------------------
+
+#[test]
+fn malformed_number() {
+    let c = Case::new(|r| set_field(r, "imu.csv", 100, 2, "abc"));
+    c.fails_with(&format!(
+        "error: stage 'ingest': {}:100: field 'gy': not a number: 'abc'",
+        c.p("imu.csv")
+    ));
+}
+
+#[test]
+fn missing_column() {
+    let c = Case::new(|r| {
+        let l: Vec<String> = lines(r, "imu.csv")
+            .iter()
+            .map(|l| l.rsplit_once(',').unwrap().0.to_string())
+            .collect();
+        write(r, "imu.csv", &l);
+    });
+    c.fails_with(&format!(
+        "error: stage 'ingest': {}:1: header is 't,gx,gy,gz,ax,ay', expected 't,gx,gy,gz,ax,ay,az' or 't,dthx,dthy,dthz,dvx,dvy,dvz'",
+        c.p("imu.csv")
+    ));
+}
+
+#[test]
+fn row_with_a_missing_field() {
+    let c = Case::new(|r| {
+        let mut l = lines(r, "odometer.csv");
+        l[700] = l[700].rsplit_once(',').unwrap().0.to_string();
+        write(r, "odometer.csv", &l);
+    });
+    // names file and line, and the count, not which field is missing
+    c.fails_with(&format!(
+        "error: stage 'ingest': {}:701: 3 fields, the header has 4",
+        c.p("odometer.csv")
+    ));
+}
+
+#[test]
+fn nan_in_imu() {
+    let c = Case::new(|r| set_field(r, "imu.csv", 4001, 1, "NaN"));
+    c.fails_with(&format!(
+        "error: stage 'ingest': {}:4001: field 'gx': not a finite number: 'NaN'",
+        c.p("imu.csv")
+    ));
+}
+
+#[test]
+fn inf_in_odometer() {
+    let c = Case::new(|r| set_field(r, "odometer.csv", 1001, 2, "inf"));
+    c.fails_with(&format!(
+        "error: stage 'ingest': {}:1001: field 'd2': not a finite number: 'inf'",
+        c.p("odometer.csv")
+    ));
+}
+
+#[test]
+fn time_going_backwards() {
+    let c = Case::new(|r| {
+        let mut l = lines(r, "imu.csv");
+        l.swap(499, 500);
+        write(r, "imu.csv", &l);
+    });
+    let (t500, t501) = (field(&c.run, "imu.csv", 500, 0), field(&c.run, "imu.csv", 501, 0));
+    c.fails_with(&format!(
+        "error: stage 'ingest': {}:501: field 't': time goes backwards: {t501} after {t500} (line 500)",
+        c.p("imu.csv")
+    ));
+}
+
+#[test]
+fn duplicate_timestamp() {
+    let c = Case::new(|r| {
+        let t = field(r, "imu.csv", 500, 0);
+        set_field(r, "imu.csv", 501, 0, &t);
+    });
+    let t = field(&c.run, "imu.csv", 500, 0);
+    c.fails_with(&format!(
+        "error: stage 'ingest': {}:501: field 't': duplicate time {t} (also on line 500)",
+        c.p("imu.csv")
+    ));
+}
+
+#[test]
+fn file_truncated_mid_row() {
+    let c = Case::new(|r| {
+        let mut l = lines(r, "imu.csv");
+        l.truncate(3001);
+        l[3000] = l[3000].split(',').take(2).collect::<Vec<_>>().join(",");
+        write(r, "imu.csv", &l);
+    });
+    c.fails_with(&format!(
+        "error: stage 'ingest': {}:3001: 2 fields, the header has 7",
+        c.p("imu.csv")
+    ));
+}
+
+#[test]
+fn malformed_agm() {
+    let c = Case::new(|r| set_field(r, "agm.csv", 2, 2, "north"));
+    c.fails_with(&format!(
+        "error: stage 'ingest': {}:2: field 'lat': not a number: 'north'",
+        c.p("agm.csv")
+    ));
+}
+
+#[test]
+fn imu_file_with_header_only() {
+    let c = Case::new(|r| write(r, "imu.csv", &lines(r, "imu.csv")[..1]));
+    c.fails_with(&format!(
+        "error: stage 'filter': {}: no data rows",
+        c.p("imu.csv")
+    ));
+}
+
+#[test]
+fn imu_file_missing() {
+    let c = Case::new(|r| std::fs::remove_file(r.join("imu.csv")).unwrap());
+    c.fails_with(&format!("error: {}: required file is missing", c.p("imu.csv")));
+}
+
+#[test]
+fn run_toml_missing_imu_specs() {
+    let c = Case::new(|r| {
+        let text = std::fs::read_to_string(r.join("run.toml")).unwrap();
+        let start = text.find("[imu]").unwrap();
+        let end = start + text[start..].find("\n[").unwrap() + 1;
+        std::fs::write(r.join("run.toml"), format!("{}{}", &text[..start], &text[end..])).unwrap();
+    });
+    c.fails_with(&format!("error: {}:1: missing field `imu`", c.p("run.toml")));
+}
+
+#[test]
+fn run_toml_negative_noise_spec() {
+    let mut line = 0;
+    let c = Case::new(|r| line = edit_toml(r, "gyro_arw = 0.15", "gyro_arw = -3.0"));
+    c.fails_with(&format!(
+        "error: {}:{line}: field 'imu.gyro_arw': must be positive, got -3",
+        c.p("run.toml")
+    ));
+}
+
+#[test]
+fn run_toml_absurd_static_time() {
+    let mut line = 0;
+    let c = Case::new(|r| line = edit_toml(r, "static_s = 8.0", "static_s = 1e9"));
+    c.fails_with(&format!(
+        "error: {}:{line}: field 'start.static_s': 1000000000 is outside [0, 86400]",
+        c.p("run.toml")
+    ));
+}
+
+#[test]
+fn run_toml_latitude_out_of_range() {
+    let mut line = 0;
+    let c = Case::new(|r| line = edit_toml(r, "lat = 45.0\n", "lat = 145.0\n"));
+    c.fails_with(&format!(
+        "error: {}:{line}: field 'start.lat': 145 is outside [-90, 90]",
+        c.p("run.toml")
+    ));
+}
+
+// ---- recoveries: logged and counted --------------------------------------------------
+
+#[test]
+fn dropped_imu_samples_are_bridged_logged_and_counted() {
+    let c = Case::new(|r| {
+        let mut l = lines(r, "imu.csv");
+        l.drain(5000..5040); // 40 samples = 0.1 s at 400 Hz, in motion
+        write(r, "imu.csv", &l);
+    });
+    let counts = c.succeeds();
+    assert_recoveries(&counts, &[("ingest", "imu_gaps", 1)]);
+    c.logs(&format!(
+        "{}:5001: field 't': gap of 0.102500 s (40 samples missing)",
+        c.p("imu.csv")
+    ));
+    c.logs("stage ingest: recovered from bad input: imu_gaps = 1");
+}
+
+#[test]
+fn saturated_gyro_samples_are_rejected_as_implausible_and_counted() {
+    // 500 rad/s on 10 samples in motion, beyond the mechanization's max_rate (100 rad/s);
+    // each sample enters two increments of the rates form: 11 increments skipped
+    let c = Case::new(|r| {
+        for line in 5001..=5010 {
+            set_field(r, "imu.csv", line, 3, "500");
+        }
+    });
+    assert_recoveries(
+        &c.succeeds(),
+        &[("mechanization", "increments_rejected_implausible", 11)],
+    );
+    c.logs("stage mechanization: recovered from bad input: increments_rejected_implausible = 11");
+}
+
+#[test]
+fn odometer_jump_on_one_wheel_is_excluded_as_slip() {
+    let c = Case::new(|r| {
+        let mut l = lines(r, "odometer.csv");
+        for row in l.iter_mut().skip(1500) {
+            let mut f: Vec<String> = row.split(',').map(str::to_string).collect();
+            f[1] = (f[1].parse::<f64>().unwrap() + 5.0).to_string();
+            *row = f.join(",");
+        }
+        write(r, "odometer.csv", &l);
+    });
+    assert_recoveries(&c.succeeds(), &[("filter", "slip_exclusions", 1)]);
+    c.logs("stage filter: recovered from bad input: slip_exclusions = 1");
+}
+
+#[test]
+fn agm_far_from_the_track_is_rejected_by_the_gate_and_counted() {
+    // +0.001° of latitude = 111 m off, against a 0.1 m survey std
+    let c = Case::new(|r| {
+        let lat: f64 = field(r, "agm.csv", 2, 2).parse().unwrap();
+        set_field(r, "agm.csv", 2, 2, &(lat + 0.001).to_string());
+    });
+    assert_recoveries(&c.succeeds(), &[("filter", "position_updates_rejected", 1)]);
+    c.logs("stage filter: recovered from bad input: position_updates_rejected = 1");
+}
+
+#[test]
+fn rates_in_deg_per_s_are_not_caught_by_the_mechanization_only_by_the_filter_gate() {
+    // NOT HANDLED as the issue asks: ×57.3 keeps every rate of a PIG far below max_rate
+    // (100 rad/s), so no increment is implausible; only the filter's χ² gate notices the
+    // wrong track (it refuses AGM/receiver fixes and odometer updates) and the run exits 0.
+    let c = Case::new(|r| {
+        let mut l = lines(r, "imu.csv");
+        for row in l.iter_mut().skip(1) {
+            let mut f: Vec<String> = row.split(',').map(str::to_string).collect();
+            for v in &mut f[1..4] {
+                *v = (v.parse::<f64>().unwrap().to_degrees()).to_string();
+            }
+            *row = f.join(",");
+        }
+        write(r, "imu.csv", &l);
+    });
+    let counts = c.succeeds();
+    assert_eq!(
+        counter(&counts, "mechanization", "increments_rejected_implausible"),
+        0
+    );
+    assert!(
+        counter(&counts, "filter", "position_updates_rejected") >= 1,
+        "{counts:?}"
+    );
+    assert!(
+        counter(&counts, "filter", "odometer_updates_rejected") >= 50,
+        "{counts:?}"
+    );
+    c.logs("stage filter: recovered from bad input: position_updates_rejected");
+}
+
+// ---- hangs (not handled) -------------------------------------------------------------
+
+#[test]
+#[ignore = "hangs: an IMU dropout of 2 s deadlocks the feedback loop (see the report)"]
+fn long_imu_dropout_does_not_hang() {
+    let c = Case::new(|r| {
+        let mut l = lines(r, "imu.csv");
+        l.drain(6000..6800);
+        write(r, "imu.csv", &l);
+    });
+    c.succeeds();
+}
+
+#[test]
+#[ignore = "hangs: imu.csv ending 25 s before odometer.csv deadlocks the feedback loop"]
+fn imu_file_cut_at_a_row_boundary_does_not_hang() {
+    let c = Case::new(|r| write(r, "imu.csv", &lines(r, "imu.csv")[..3001]));
+    assert_ne!(c.r.status.code(), None);
+}

@@ -1,0 +1,182 @@
+//! Issue 5 acceptance: the `pignav` binary runs the six stages as real processes over
+//! real shared memory, with the same bytes out as threads mode and as a paced replay,
+//! a latency summary, zero loss, and a clean shutdown on SIGTERM.
+
+mod common;
+
+use common::*;
+use std::time::Duration;
+
+const LIMIT: Duration = Duration::from_secs(25);
+
+#[test]
+fn six_stage_processes_give_the_bytes_of_threads_mode_and_of_a_paced_replay() {
+    let _g = serial();
+    let dir = tempfile::tempdir().unwrap();
+    let run = simulate(dir.path(), "e2e_scenario.toml", 11);
+    let threads = dir.path().join("threads");
+    let fast = dir.path().join("processes_max");
+    let paced = dir.path().join("processes_speed20");
+    run_ok(&run, &threads, "threads", &["--quiet"], LIMIT);
+    run_ok(&run, &fast, "processes", &["--quiet"], LIMIT);
+
+    // 80 s of data at 20× wall clock: ~4 s, long enough to see every stage process.
+    let p = Proc::spawn(
+        run_cmd(&run, &paced, "processes", &["--quiet", "--speed", "20"]),
+        dir.path(),
+        "paced",
+    );
+    let stages = wait_for_six_stages(p.pid(), Duration::from_secs(5));
+    assert_eq!(
+        stages.keys().map(String::as_str).collect::<Vec<_>>(),
+        {
+            let mut s = STAGES.to_vec();
+            s.sort();
+            s
+        },
+        "one child process per stage of the topology"
+    );
+    let mut by_out = stage_processes_for(&paced);
+    by_out.sort();
+    let mut pids: Vec<u32> = stages.values().copied().collect();
+    pids.sort();
+    assert_eq!(by_out, pids, "the stage processes carry this run's --out");
+    let run_id = run_id_of(pids[0]).unwrap();
+    assert!(pids
+        .iter()
+        .all(|&p| run_id_of(p).as_deref() == Some(run_id.as_str())));
+    let r = p.wait(LIMIT);
+    assert!(r.status.success(), "{}", r.stderr);
+    assert!(
+        r.wall > Duration::from_secs(3),
+        "80 s at speed 20 should take ≥ 4 s of wall time, took {:?}",
+        r.wall
+    );
+
+    assert_same_results(&threads, &fast, "processes vs threads");
+    assert_same_results(&threads, &paced, "paced processes vs threads");
+}
+
+#[test]
+fn a_run_writes_the_latency_summary_and_every_stage_reports_zero_loss() {
+    let _g = serial();
+    let dir = tempfile::tempdir().unwrap();
+    let run = simulate(dir.path(), "e2e_scenario.toml", 12);
+    let out = dir.path().join("out");
+    let r = run_ok(&run, &out, "processes", &[], LIMIT);
+
+    let summary = std::fs::read_to_string(out.join("latency/summary.csv")).unwrap();
+    let mut lines = summary.lines();
+    assert_eq!(lines.next(), Some("stage,metric,count,p50,p90,p99,p99.9,max"));
+    let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
+    for st in STAGES {
+        for metric in ["service", "age"] {
+            let row = rows
+                .iter()
+                .find(|f| f[0] == st && f[1] == metric)
+                .unwrap_or_else(|| panic!("no {st},{metric} row in\n{summary}"));
+            assert_eq!(row.len(), 8);
+            let count: u64 = row[2].parse().unwrap();
+            assert!(count > 0, "{st},{metric}: no samples");
+            let q: Vec<f64> = row[3..].iter().map(|v| v.parse().unwrap()).collect();
+            assert!(
+                q.windows(2).all(|w| w[0] <= w[1]),
+                "{st},{metric}: quantiles not monotone: {q:?}"
+            );
+        }
+    }
+    let e2e = rows
+        .iter()
+        .find(|f| f[0] == "end_to_end" && f[1] == "age")
+        .unwrap_or_else(|| panic!("no end_to_end,age row in\n{summary}"));
+    let writer_age = rows.iter().find(|f| f[0] == "writer" && f[1] == "age").unwrap();
+    assert_eq!(e2e[2..], writer_age[2..], "end-to-end age is the sink's age");
+    // 80 s of data at 400 Hz = 32 000 samples; the ingest sends one IMU batch or more per 0.1 s epoch
+    let ingest_service: u64 = rows
+        .iter()
+        .find(|f| f[0] == "ingest" && f[1] == "service")
+        .unwrap()[2]
+        .parse()
+        .unwrap();
+    assert!(
+        (800..=820).contains(&ingest_service),
+        "ingest produced {ingest_service} epochs, expected ~801"
+    );
+    assert!(
+        r.stdout.contains("end_to_end"),
+        "the table is printed: {}",
+        r.stdout
+    );
+
+    let c = counters(&out);
+    for st in STAGES {
+        assert_eq!(counter(&c, st, "dropped"), 0, "{st} lost messages");
+        assert_eq!(counter(&c, st, "gaps"), 0);
+        assert_eq!(counter(&c, st, "resets"), 0);
+        assert_eq!(counter(&c, st, "lost"), 0);
+        assert_eq!(counter(&c, st, "restarts"), 0);
+    }
+    assert!(
+        !r.stderr.contains("messages lost") && !r.stderr.contains("recovered"),
+        "a clean run logs no loss or recovery: {}",
+        r.stderr
+    );
+}
+
+#[test]
+fn sigterm_mid_run_stops_every_stage_and_leaves_no_shared_memory() {
+    let _g = serial();
+    let dir = tempfile::tempdir().unwrap();
+    let run = simulate(dir.path(), "e2e_scenario.toml", 13);
+    let out = dir.path().join("out");
+    let shm_before = shm_files();
+    let p = Proc::spawn(
+        run_cmd(&run, &out, "processes", &["--speed", "20"]),
+        dir.path(),
+        "term",
+    );
+    let stages = wait_for_six_stages(p.pid(), Duration::from_secs(5));
+    let run_id = run_id_of(*stages.values().next().unwrap()).unwrap();
+    std::thread::sleep(Duration::from_millis(1000));
+    assert!(alive(p.pid()), "the run ended before the signal: {}", p.stderr());
+    assert!(
+        !pignav_topology::supervisor::nodes_of_run(&run_id).is_empty(),
+        "the run's iceoryx2 nodes exist mid-run"
+    );
+    signal(p.pid(), "-TERM");
+    let r = p.wait(Duration::from_secs(10));
+    let code = r.status.code();
+    assert_eq!(
+        code,
+        Some(1),
+        "terminated run: exit 1 (not a signal death, not a panic): {:?}",
+        r.status
+    );
+    assert!(
+        r.stderr.contains("error: run terminated by a signal"),
+        "{}",
+        r.stderr
+    );
+    assert!(!r.stderr.contains("panicked"), "{}", r.stderr);
+    let pids: Vec<u32> = stages.values().copied().collect();
+    assert_eq!(
+        wait_gone(&pids, Duration::from_secs(2)),
+        Vec::<u32>::new(),
+        "stage processes left"
+    );
+    assert_eq!(stage_processes_for(&out), Vec::<u32>::new());
+    assert_eq!(
+        pignav_topology::supervisor::nodes_of_run(&run_id),
+        Vec::<String>::new(),
+        "iceoryx2 nodes of the run left"
+    );
+    assert_eq!(
+        new_files(&shm_before, &shm_files()),
+        Vec::<String>::new(),
+        "/dev/shm leak"
+    );
+    assert!(
+        !out.join("trajectory.csv").exists(),
+        "an interrupted run publishes no result file"
+    );
+}
