@@ -385,10 +385,9 @@ fn rates_in_deg_per_s_are_not_caught_by_the_mechanization_only_by_the_filter_gat
     c.logs("stage filter: recovered from bad input: position_updates_rejected");
 }
 
-// ---- hangs (not handled) -------------------------------------------------------------
+// ---- IMU dropouts longer than the feedback delay must not hang -------------------------
 
 #[test]
-#[ignore = "hangs: an IMU dropout of 2 s deadlocks the feedback loop (see the report)"]
 fn long_imu_dropout_does_not_hang() {
     let c = Case::new(|r| {
         let mut l = lines(r, "imu.csv");
@@ -399,7 +398,6 @@ fn long_imu_dropout_does_not_hang() {
 }
 
 #[test]
-#[ignore = "hangs: imu.csv ending 25 s before odometer.csv deadlocks the feedback loop"]
 fn imu_file_cut_at_a_row_boundary_does_not_hang() {
     let c = Case::new(|r| write(r, "imu.csv", &lines(r, "imu.csv")[..3001]));
     assert_ne!(c.r.status.code(), None);

@@ -174,6 +174,7 @@ impl StageLogic for FilterStage {
         let s = self.filter.ekf().map(|e| e.stats().clone()).unwrap_or_default();
         vec![
             ("position_updates_rejected".into(), s.position.rejected),
+            ("position_updates_inflated".into(), s.position_inflated),
             ("odometer_updates_rejected".into(), s.odometer.rejected),
             ("slip_exclusions".into(), s.slip_exclusions.iter().sum()),
         ]

@@ -113,11 +113,13 @@ impl StageLogic for IngestStage {
             event = self.next_event()?;
         }
         let end = header(last_t);
-        if imu.n > 0 {
-            out.send(IMU, imu)?;
-        } else {
-            out.send(IMU, watermark::<ImuBatch>(end))?;
+        // An epoch without IMU samples (a dropout, or the IMU file ended first) still
+        // sends an empty batch as data: the mechanization and the filter then see the
+        // gap and keep the feedback loop moving instead of waiting for samples.
+        if imu.n == 0 {
+            imu.header = end;
         }
+        out.send(IMU, imu)?;
         if odo.n > 0 {
             out.send(ODOMETER, odo)?;
         } else {

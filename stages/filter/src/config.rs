@@ -56,7 +56,10 @@ pub struct FilterConfig {
     /// than this (m/s) plus `slip_threshold_rel` × speed is excluded (slip).
     pub slip_threshold_mps: f64,
     pub slip_threshold_rel: f64,
-    /// Non-holonomic constraint 1σ on lateral and vertical body velocity (m/s).
+    /// Non-holonomic constraint 1σ on lateral and vertical body velocity (m/s), applied
+    /// each epoch as white noise. 0.005: a PIG centred by its cups (a robot on its wheels)
+    /// does not slide; 0.02 made the filter pessimistic (mean position NEES ≈ 2 of 3 on
+    /// pipeline-short, cross-track σ 2–3 × the error) and the corridor smoother worse.
     pub nhc_std_mps: f64,
     /// Lever arm (body FRD, m) of the point whose lateral/vertical velocity is zero.
     pub nhc_lever_arm_m: [f64; 3],
@@ -68,6 +71,13 @@ pub struct FilterConfig {
     // --- AGMs ---
     /// Extra 1σ (m) added to run.toml [agm] position_std (marker timing, pass geometry).
     pub agm_extra_std_m: f64,
+    /// A position reference (launcher, AGM, receiver) the χ² gate refuses is applied after
+    /// scaling the whole P by the factor k that makes its NIS nominal, when k is at most
+    /// this (100: σ × 10; the survey is trusted over a covariance that has become
+    /// overconfident, as the chapter's junction model does, but a marker far outside ten
+    /// times the filter's σ, e.g. a wrong marker id, stays refused and counted). ≤ 1
+    /// disables it.
+    pub reference_inflation_max: f64,
     // --- junction holds ---
     pub junction_model: JunctionModel,
     /// 1σ of the pitch/heading hold (deg): PIG wobble inside a straight pipe.
@@ -97,11 +107,12 @@ impl Default for FilterConfig {
             odometer_scale_rw_per_sqrt_s: 1e-6,
             slip_threshold_mps: 0.05,
             slip_threshold_rel: 0.05,
-            nhc_std_mps: 0.02,
+            nhc_std_mps: 0.005,
             nhc_lever_arm_m: [0.0; 3],
             standstill_zupt: true,
             standstill_speed_mps: 0.002,
             agm_extra_std_m: 0.0,
+            reference_inflation_max: 100.0,
             junction_model: JunctionModel::Clone,
             hold_std_deg: 0.05,
             hold_margin_s: 0.3,

@@ -47,6 +47,10 @@ pub struct FilterStats {
     /// Per wheel row.
     pub odometer: UpdateCount,
     pub position: UpdateCount,
+    /// Position references the gate refused that were applied after inflating P
+    /// (`reference_inflation_max`).
+    #[serde(default)]
+    pub position_inflated: u64,
     pub hold: UpdateCount,
     /// Wheel readings excluded as slipping, per wheel.
     pub slip_exclusions: [u64; MAX_FILTER_WHEELS],
@@ -645,7 +649,64 @@ impl Ekf {
             })
             .collect();
         self.count(&mut rep, &rows, |s| &mut s.position);
+        if rep.rows_used == 0 && self.inflate_for(&rows) {
+            // The gate refused a surveyed reference: the covariance, not the marker, is
+            // wrong. Applied after the inflation it counts as accepted.
+            self.stats.position.rejected -= 1;
+            self.stats.position_inflated += 1;
+            let mut again = UpdateReport::none();
+            self.count(&mut again, &rows, |s| &mut s.position);
+            rep = again;
+        }
         rep
+    }
+
+    /// NIS of `rows` against the current x̂ with P scaled by `k`.
+    fn nis_scaled(&self, rows: &[MeasRow], k: f64) -> f64 {
+        let m = rows.len();
+        let mut s = DMatrix::<f64>::zeros(m, m);
+        let mut nu = DVector::<f64>::zeros(m);
+        for (i, ri) in rows.iter().enumerate() {
+            let ph = self.p * ri.h.transpose();
+            nu[i] = ri.y - (ri.h * self.x)[0];
+            for (j, rj) in rows.iter().enumerate() {
+                s[(i, j)] = k * (rj.h * ph)[0];
+            }
+            s[(i, i)] += ri.r;
+        }
+        match s.cholesky() {
+            Some(ch) => nu.dot(&ch.solve(&nu)),
+            None => f64::INFINITY,
+        }
+    }
+
+    /// Scales the whole P (correlations kept, so the reference also corrects the
+    /// heading and the biases) by the smallest k whose NIS equals its expected value m
+    /// (a one-off fading-memory step, Simon 2006 §7.4). Returns false when no
+    /// k ≤ `reference_inflation_max` does it: a reference far outside anything the filter
+    /// can explain stays rejected.
+    fn inflate_for(&mut self, rows: &[MeasRow]) -> bool {
+        let target = rows.len() as f64;
+        let k_max = self.cfg.reference_inflation_max;
+        let reachable = self.nis_scaled(rows, k_max) <= target; // false for NaN too
+        if k_max <= 1.0 || !reachable {
+            return false;
+        }
+        let (mut lo, mut hi) = (0.0f64, k_max.log10()); // log10 k
+        for _ in 0..50 {
+            let mid = 0.5 * (lo + hi);
+            if self.nis_scaled(rows, 10f64.powf(mid)) > target {
+                lo = mid;
+            } else {
+                hi = mid;
+            }
+        }
+        let k = 10f64.powf(hi);
+        // The inflation is extra process noise (k − 1)P at this epoch: P_{k|k−1} carries it
+        // too, so the record keeps P_{k|k} ≤ P_{k|k−1} and the RTS gains stay consistent.
+        self.p_pred += self.p * (k - 1.0);
+        self.p *= k;
+        true
     }
 
     /// Junction hold for this epoch. In a new straight segment the hold is (re)started at

@@ -74,6 +74,9 @@ pub struct OnlineFilter {
     junction_watermark_s: f64,
     open_junction_start_s: Option<f64>,
     finished_inputs: bool,
+    /// Queue items that may be processed without waiting for the detector or the
+    /// odometer: the ones before an IMU gap marker.
+    forced: usize,
     current_epoch: Option<u64>,
     offset: Vector,
     unapplied: VecDeque<(u64, Vector)>,
@@ -143,6 +146,7 @@ impl OnlineFilter {
             },
             open_junction_start_s: None,
             finished_inputs: false,
+            forced: 0,
             current_epoch: None,
             offset: Vector::zeros(),
             unapplied: VecDeque::new(),
@@ -182,6 +186,15 @@ impl OnlineFilter {
                 t_s: batch_t_s,
                 sample: None,
             });
+            // A whole epoch without IMU samples: the detector cannot classify the samples
+            // before it until the IMU resumes, and the IMU cannot resume while the
+            // mechanization waits for this filter's corrections. So those samples go on
+            // unclassified (no hold update: the junction phase is assumed), which is the
+            // safe side, and the loop keeps moving. Deterministic: it depends only on the
+            // message sequence.
+            if self.queue.iter().any(|i| i.sample.is_some()) {
+                self.forced = self.queue.len();
+            }
         }
         self.drain(out)
     }
@@ -241,13 +254,16 @@ impl OnlineFilter {
 
     fn drain(&mut self, out: &mut Vec<FilterOutput>) -> Result<(), FilterError> {
         while let Some(item) = self.queue.front() {
-            if !self.ready(item.t_s) {
+            let forced = self.forced > 0;
+            // An epoch marker carries no sample to classify: only its order matters.
+            if !forced && item.sample.is_some() && !self.ready(item.t_s) {
                 break;
             }
             let item = self.queue.pop_front().unwrap_or_else(|| unreachable!());
+            self.forced = self.forced.saturating_sub(1);
             self.enter_epoch(item.epoch, out);
             if let Some((nav, inc)) = item.sample {
-                self.step(&nav, &inc, out)?;
+                self.step(&nav, &inc, forced, out)?;
             }
         }
         Ok(())
@@ -308,6 +324,7 @@ impl OnlineFilter {
         &mut self,
         mech: &NavState,
         inc: &ImuIncrement,
+        unclassified: bool,
         out: &mut Vec<FilterOutput>,
     ) -> Result<(), FilterError> {
         let virtual_nav = mech.corrected(&correction_of(&self.offset));
@@ -320,7 +337,7 @@ impl OnlineFilter {
         if !ekf.predict(&virtual_nav, inc) {
             return Ok(());
         }
-        let reference = self.epoch_updates(&virtual_nav);
+        let reference = self.epoch_updates(&virtual_nav, unclassified);
         let Some(ekf) = self.ekf.as_mut() else {
             return Ok(());
         };
@@ -339,10 +356,14 @@ impl OnlineFilter {
 
     /// The updates of one navigation epoch (as the offline driver does them); true when an
     /// absolute position reference was used.
-    fn epoch_updates(&mut self, nav: &NavState) -> bool {
+    fn epoch_updates(&mut self, nav: &NavState, unclassified: bool) -> bool {
         let t = nav.t_s;
         let d = self.wheels_at(t);
-        let phase = self.phase(t);
+        let phase = if unclassified {
+            Phase::Junction
+        } else {
+            self.phase(t)
+        };
         let cfg = self.cfg.clone();
         let wheels = self.wheels;
         let standstill = match (d, self.prev_wheels) {

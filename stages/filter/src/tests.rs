@@ -225,6 +225,53 @@ fn position_update_removes_a_known_offset_and_gates_outliers() {
     assert_eq!(ekf.error_state().norm(), 0.0);
 }
 
+/// A nominal 2 m north of the truth with a filter that claims 0.1 m: the fix at the truth
+/// (σ 0.01 m) fails the gate (NIS ≈ 400 against 21.1 for 3 rows at 0.9999).
+fn overconfident_fix(inflation_max: f64) -> (Ekf, NavCorrection) {
+    let truth = moving_state();
+    let mut nav = truth;
+    let rm = earth::meridian_radius_m(nav.lat_rad) + nav.h_m;
+    nav.lat_rad += 2.0 / rm;
+    let cfg = FilterConfig {
+        start_position_std_m: 0.1,
+        reference_inflation_max: inflation_max,
+        ..Default::default()
+    };
+    let mut ekf = Ekf::new(cfg, &run_config(), &nav).unwrap();
+    idle(&mut ekf, &mut nav, 0.1);
+    let t = nav.t_s;
+    ekf.update_position(&nav, truth.lat_rad, truth.lon_rad, truth.h_m, t, 0.01);
+    let c = ekf.feedback();
+    (ekf, c)
+}
+
+#[test]
+fn a_refused_reference_is_applied_after_inflating_an_overconfident_covariance() {
+    let (ekf, c) = overconfident_fix(1e6);
+    let s = ekf.stats();
+    assert_eq!(
+        (s.position.accepted, s.position.rejected, s.position_inflated),
+        (1, 0, 1)
+    );
+    // k ≈ 4/3 / 0.01 ≈ 133 gives σ ≈ 1.15 m against 0.01 m: the fix is taken almost whole.
+    assert!(
+        (c.position_error_ned_m - Vector3::new(2.0, 0.0, 0.0)).norm() < 0.01,
+        "{c:?}"
+    );
+    assert!(ekf.covariance()[(POS, POS)].sqrt() < 0.011);
+    // The smoother sees the inflation as process noise: P_{k|k−1} ≥ P_{k|k} still.
+    let ev = (ekf.p_pred - ekf.covariance()).symmetric_eigenvalues();
+    assert!(ev.min() > -1e-12, "{ev}");
+    // Disabled (k ≤ 1): the same fix is refused and nothing moves.
+    let (ekf, c) = overconfident_fix(1.0);
+    let s = ekf.stats();
+    assert_eq!(
+        (s.position.accepted, s.position.rejected, s.position_inflated),
+        (0, 1, 0)
+    );
+    assert_eq!(c.position_error_ned_m.norm(), 0.0);
+}
+
 #[test]
 fn static_updates_observe_the_gyro_bias() {
     // Level, heading east, gyro bias 5 deg/h (the spec's 1σ) on every axis, noise-free.
