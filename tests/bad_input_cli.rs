@@ -354,10 +354,9 @@ fn agm_far_from_the_track_is_rejected_by_the_gate_and_counted() {
 }
 
 #[test]
-fn rates_in_deg_per_s_are_not_caught_by_the_mechanization_only_by_the_filter_gate() {
-    // NOT HANDLED as the issue asks: ×57.3 keeps every rate of a PIG far below max_rate
-    // (100 rad/s), so no increment is implausible; only the filter's χ² gate notices the
-    // wrong track (it refuses AGM/receiver fixes and odometer updates) and the run exits 0.
+fn rates_in_deg_per_s_are_caught_as_implausible() {
+    // ×57.3 keeps every rate of a PIG below the 100 rad/s limit, but the launcher's gyro
+    // noise is then far above the run.toml ARW: the mechanization refuses to align on it.
     let c = Case::new(|r| {
         let mut l = lines(r, "imu.csv");
         for row in l.iter_mut().skip(1) {
@@ -369,20 +368,27 @@ fn rates_in_deg_per_s_are_not_caught_by_the_mechanization_only_by_the_filter_gat
         }
         write(r, "imu.csv", &l);
     });
-    let counts = c.succeeds();
-    assert_eq!(
-        counter(&counts, "mechanization", "increments_rejected_implausible"),
-        0
+    assert_eq!(c.r.status.code(), Some(1), "{}", c.r.stderr);
+    let line =
+        c.r.stderr
+            .lines()
+            .find(|l| l.starts_with("error:"))
+            .unwrap_or_default()
+            .to_owned();
+    let want = format!(
+        "error: stage 'mechanization': {}: field 'gx': static gyro noise",
+        c.p("imu.csv")
     );
-    assert!(
-        counter(&counts, "filter", "position_updates_rejected") >= 1,
-        "{counts:?}"
-    );
-    assert!(
-        counter(&counts, "filter", "odometer_updates_rejected") >= 50,
-        "{counts:?}"
-    );
-    c.logs("stage filter: recovered from bad input: position_updates_rejected");
+    assert!(line.starts_with(&want), "{line}");
+    assert!(line.ends_with("rates in deg/s instead of rad/s?"), "{line}");
+    // 57× per sample, 40× after the trapezoid of the rates form averages two samples.
+    let ratio: f64 = line
+        .split(" is ")
+        .nth(1)
+        .and_then(|r| r.split('x').next())
+        .and_then(|r| r.parse().ok())
+        .unwrap_or(0.0);
+    assert!((35.0..=60.0).contains(&ratio), "{line}");
 }
 
 // ---- IMU dropouts longer than the feedback delay must not hang -------------------------

@@ -16,7 +16,44 @@ const IMU: usize = 0;
 const CORRECTION: usize = 1;
 const NAV: usize = 0;
 
+/// Static gyro noise beyond this many times the `run.toml` ARW is not a gyro of that spec:
+/// rates given in deg/s where rad/s belong come out at 57×.
+const MAX_STATIC_NOISE_RATIO: f64 = 20.0;
+
+/// Running per-axis statistics of the launcher's gyro rates.
+#[derive(Debug, Default)]
+struct StaticNoise {
+    n: f64,
+    sum: [f64; 3],
+    sum_sq: [f64; 3],
+    dt_sum_s: f64,
+}
+
+impl StaticNoise {
+    fn push(&mut self, inc: &pignav_core::imu::ImuIncrement) {
+        let w = inc.rate_rad_s();
+        self.n += 1.0;
+        self.dt_sum_s += inc.dt_s;
+        for i in 0..3 {
+            self.sum[i] += w[i];
+            self.sum_sq[i] += w[i] * w[i];
+        }
+    }
+
+    /// RMS over the axes of the sample standard deviation (rad/s).
+    fn std_rad_s(&self) -> f64 {
+        let var: f64 = (0..3)
+            .map(|i| (self.sum_sq[i] / self.n - (self.sum[i] / self.n).powi(2)).max(0.0))
+            .sum::<f64>()
+            / 3.0;
+        var.sqrt()
+    }
+}
+
 pub struct MechanizationStage {
+    imu_path: std::path::PathBuf,
+    gyro_arw_rad_per_sqrt_s: f64,
+    noise: StaticNoise,
     start: StartConfig,
     config: StrapdownConfig,
     align_fraction: f64,
@@ -29,6 +66,9 @@ pub struct MechanizationStage {
 impl MechanizationStage {
     pub fn new(ctx: &StageContext) -> Self {
         Self {
+            imu_path: ctx.run.path(pignav_core::runfolder::names::IMU),
+            gyro_arw_rad_per_sqrt_s: ctx.run.config.imu.gyro_arw_rad_per_sqrt_s(),
+            noise: StaticNoise::default(),
             start: ctx.run.config.start.clone(),
             config: ctx.config.mechanization.clone(),
             align_fraction: ctx.config.engine.align_fraction,
@@ -53,10 +93,12 @@ impl StageLogic for MechanizationStage {
                         Some(sd) => sd,
                         None if inc.t_s <= align_end => {
                             self.align.push(&inc);
+                            self.noise.push(&inc);
                             self.last_aligned_t_s = inc.t_s;
                             continue;
                         }
                         None => {
+                            self.check_static_noise()?;
                             let nav0 =
                                 self.align
                                     .finish(&self.start, self.last_aligned_t_s)
@@ -106,5 +148,27 @@ impl StageLogic for MechanizationStage {
 impl MechanizationStage {
     fn start_file(&self) -> &'static str {
         "run.toml [start]"
+    }
+
+    /// The launcher's gyro noise against the datasheet ARW: catches rates in the wrong
+    /// unit before they become a wrong track.
+    fn check_static_noise(&self) -> Result<()> {
+        if self.noise.n < 100.0 {
+            return Ok(());
+        }
+        let dt_s = self.noise.dt_sum_s / self.noise.n;
+        // White rate noise of density ARW sampled every dt: σ = ARW / √dt.
+        let expected = self.gyro_arw_rad_per_sqrt_s / dt_s.sqrt();
+        let measured = self.noise.std_rad_s();
+        if measured > MAX_STATIC_NOISE_RATIO * expected {
+            anyhow::bail!(
+                "{}: field 'gx': static gyro noise {measured:.3e} rad/s is {:.0}x what run.toml [imu] gyro_arw \
+                 allows ({expected:.3e} rad/s at {:.0} Hz): rates in deg/s instead of rad/s?",
+                self.imu_path.display(),
+                measured / expected,
+                1.0 / dt_s
+            );
+        }
+        Ok(())
     }
 }
