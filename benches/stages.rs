@@ -97,7 +97,11 @@ fn build_inputs() -> Inputs {
     let increments: Vec<ImuIncrement> = traj
         .increments_with_errors(ImuErrorModel::new(&sc.imu, SEED))
         .collect();
-    let odometer: Vec<OdometerRecord> = run.odometer().expect("odometer").map(|r| r.expect("row")).collect();
+    let odometer: Vec<OdometerRecord> = run
+        .odometer()
+        .expect("odometer")
+        .map(|r| r.expect("row"))
+        .collect();
     let nav0 = nav_from_truth(&traj.state_at(0.0));
 
     // Mechanization + EKF as the offline filter drives them, on the in-memory increments.
@@ -143,7 +147,10 @@ fn build_inputs() -> Inputs {
     }
     let (ekf_epoch, nav_epoch, wheels_epoch) = snap.expect("snapshot epoch inside the run");
     let (ekf_after, next_sample) = after.expect("epoch after the snapshot");
-    assert!(ekf_epoch.hold().is_some(), "the junction hold must be active at the snapshot");
+    assert!(
+        ekf_epoch.hold().is_some(),
+        "the junction hold must be active at the snapshot"
+    );
 
     let offline = run_offline(&run, &FilterConfig::default(), None).expect("offline filter");
     eprintln!(
@@ -353,7 +360,8 @@ fn writer(c: &mut Criterion) {
             let mut m = McapRecorder::create(&path).expect("mcap");
             let t = Instant::now();
             for k in 0..iters as usize {
-                m.record_track(Track::Forward, &rows[k % rows.len()]).expect("record");
+                m.record_track(Track::Forward, &rows[k % rows.len()])
+                    .expect("record");
             }
             let d = t.elapsed();
             black_box(m.finish().expect("finish"));
@@ -424,14 +432,16 @@ fn proposals(c: &mut Criterion) {
     let (tx, rx) = crossbeam_channel::bounded::<Message>(16);
     g.bench_function("channel_message_by_value", |b| {
         b.iter(|| {
-            tx.send(Message::from(ImuBatch::empty(Header::default()))).expect("send");
+            tx.send(Message::from(ImuBatch::empty(Header::default())))
+                .expect("send");
             black_box(rx.recv().expect("recv"))
         })
     });
     let (btx, brx) = crossbeam_channel::bounded::<Box<Message>>(16);
     g.bench_function("channel_message_boxed", |b| {
         b.iter(|| {
-            btx.send(Box::new(Message::from(ImuBatch::empty(Header::default())))).expect("send");
+            btx.send(Box::new(Message::from(ImuBatch::empty(Header::default()))))
+                .expect("send");
             black_box(brx.recv().expect("recv"))
         })
     });
@@ -452,4 +462,3 @@ criterion_group! {
     targets = mechanization, filter, detector, smoother, ingest, writer, proposals
 }
 criterion_main!(stages);
-
