@@ -28,7 +28,6 @@ pub mod code {
 pub struct DetectorStage {
     config: DetectorConfig,
     detector: Option<JunctionDetector>,
-    first_t_s: Option<f64>,
     last_header: Header,
 }
 
@@ -41,7 +40,6 @@ impl DetectorStage {
         Ok(Self {
             config,
             detector: None,
-            first_t_s: None,
             last_header: Header::default(),
         })
     }
@@ -50,12 +48,11 @@ impl DetectorStage {
         let Some(det) = &mut self.detector else {
             return Ok(());
         };
-        let first = self.first_t_s.unwrap_or(header.origin_t_s);
         let watermark = det.classified_up_to_s();
-        let key = Header {
-            origin_t_s: watermark.unwrap_or(first),
-            ..header
-        };
+        // Keyed like the IMU batch just handled (the mechanization keys its nav batch the
+        // same way): the filter's merge then finds this progress waiting when the nav batch
+        // of the same epoch arrives, instead of waiting one epoch for the next one.
+        let key = header;
         for e in det.drain_events() {
             out.send(JUNCTIONS, event_wire(key, &e))?;
         }
@@ -105,7 +102,6 @@ impl StageLogic for DetectorStage {
         match (input, msg) {
             (IMU, Message::Imu(batch)) => {
                 for inc in batch.increments() {
-                    self.first_t_s.get_or_insert(inc.t_s);
                     if self.detector.is_none() {
                         let rate_hz = (1.0 / inc.dt_s * 1e3).round() / 1e3;
                         self.detector = Some(JunctionDetector::new(self.config.clone(), rate_hz)?);
