@@ -180,6 +180,7 @@ pub fn run(args: &RunArgs, quiet: bool) -> Result<()> {
             args.mode
         );
         print!("{latency_table}");
+        println!("{}", loss_line(&latency_dir.join("counters.csv")));
         if p.udp.is_some() {
             let ingest = topo
                 .stages
@@ -257,4 +258,29 @@ pub fn demo(scenario: &str, seed: u64, keep: Option<&Path>, quiet: bool) -> Resu
         }
     }
     Ok(())
+}
+
+/// One line over every stage's loss and restart counters (`OUT/latency/counters.csv`).
+fn loss_line(counters: &Path) -> String {
+    let text = std::fs::read_to_string(counters).unwrap_or_default();
+    let mut sums = [0u64; 3];
+    for line in text.lines().skip(1) {
+        let f: Vec<&str> = line.split(',').collect();
+        let (Some(name), Some(v)) = (f.get(1), f.get(2).and_then(|v| v.parse::<u64>().ok())) else {
+            continue;
+        };
+        match *name {
+            "dropped" | "lost" => sums[0] += v,
+            "gaps" => sums[1] += v,
+            "restarts" => sums[2] += v,
+            _ => {}
+        }
+    }
+    format!(
+        "messages dropped or lost: {}, sequence gaps: {}, stage restarts: {} ({})",
+        sums[0],
+        sums[1],
+        sums[2],
+        counters.display()
+    )
 }
