@@ -44,7 +44,9 @@ impl PignavConfig {
         let text =
             std::fs::read_to_string(path).with_context(|| format!("{}: cannot read", path.display()))?;
         let cfg: Self = toml::from_str(&text).map_err(|e| {
-            let line = e.span().map(|s| text[..s.start].matches('\n').count() + 1);
+            let line = e
+                .span()
+                .map(|s| pignav_core::toml_lines::line_of_offset(&text, s.start));
             anyhow::anyhow!(
                 "{}:{}: {}",
                 path.display(),

@@ -12,5 +12,6 @@ pub mod earth;
 pub mod error;
 pub mod imu;
 pub mod runfolder;
+pub mod toml_lines;
 
 pub use error::InputError;

@@ -6,6 +6,7 @@
 
 use crate::SimError;
 use pignav_core::runfolder::ImuForm;
+use pignav_core::toml_lines::{line_of_key, line_of_offset};
 use pignav_core::InputError;
 use serde::Deserialize;
 use std::path::Path;
@@ -473,36 +474,6 @@ impl Validator<'_> {
             Ok(())
         }
     }
-}
-
-fn line_of_offset(text: &str, offset: usize) -> u64 {
-    text[..offset.min(text.len())]
-        .bytes()
-        .filter(|&b| b == b'\n')
-        .count() as u64
-        + 1
-}
-
-/// 1-based line of `key = …` for a dotted `table.key` (top level without a dot).
-fn line_of_key(text: &str, full_key: &str) -> Option<u64> {
-    let (table, key) = full_key.rsplit_once('.').unwrap_or(("", full_key));
-    let mut current = String::new();
-    for (i, raw) in text.lines().enumerate() {
-        let line = raw.split('#').next().unwrap_or("").trim();
-        if let Some(name) = line.strip_prefix('[').and_then(|l| l.strip_suffix(']')) {
-            current = name.trim().to_owned();
-            if current == full_key {
-                return Some(i as u64 + 1);
-            }
-        } else if current == table {
-            if let Some((k, _)) = line.split_once('=') {
-                if k.trim() == key {
-                    return Some(i as u64 + 1);
-                }
-            }
-        }
-    }
-    None
 }
 
 #[cfg(test)]

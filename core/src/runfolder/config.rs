@@ -1,5 +1,6 @@
 //! `run.toml`: metadata and sensor specs (FORMATS.md). Angles in degrees, SI otherwise.
 
+use crate::toml_lines::{line_of_key, line_of_offset};
 use crate::InputError;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -139,7 +140,7 @@ impl RunConfig {
         let err = |table: &str, key: &str, msg: String| {
             InputError::new(
                 path,
-                line_of_key(text, table, key),
+                line_of_key(text, &qualified(table, key)),
                 Some(&qualified(table, key)),
                 msg,
             )
@@ -226,32 +227,6 @@ fn check_positive(v: f64, max: f64) -> Result<(), String> {
     } else {
         Ok(())
     }
-}
-
-fn line_of_offset(text: &str, offset: usize) -> u64 {
-    text[..offset.min(text.len())]
-        .bytes()
-        .filter(|&b| b == b'\n')
-        .count() as u64
-        + 1
-}
-
-/// 1-based line of `key = …` inside `[table]` (top level when `table` is empty).
-fn line_of_key(text: &str, table: &str, key: &str) -> Option<u64> {
-    let mut current = String::new();
-    for (i, raw) in text.lines().enumerate() {
-        let line = raw.split('#').next().unwrap_or("").trim();
-        if let Some(name) = line.strip_prefix('[').and_then(|l| l.strip_suffix(']')) {
-            current = name.trim().to_owned();
-        } else if current == table {
-            if let Some((k, _)) = line.split_once('=') {
-                if k.trim() == key {
-                    return Some(i as u64 + 1);
-                }
-            }
-        }
-    }
-    None
 }
 
 #[cfg(test)]
