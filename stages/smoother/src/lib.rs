@@ -238,11 +238,13 @@ impl Smoother {
             for k in (0..n - 1).rev() {
                 let c = &self.gains[k];
                 s.delta = smoothed_delta(c, &self.window[k + 1], &s.delta);
-                s.cov = if self.cfg.fixed_lag_covariance {
-                    smoothed_cov(c, &self.window[k], &self.window[k + 1], &s.cov)
-                } else {
-                    self.window[k].p_post
-                };
+                if self.cfg.fixed_lag_covariance {
+                    s.cov = smoothed_cov(c, &self.window[k], &self.window[k + 1], &s.cov);
+                }
+            }
+            if !self.cfg.fixed_lag_covariance {
+                // Only the published epoch's σ is used: no copy per step of the window.
+                s.cov = self.window[0].p_post;
             }
             out(smoothed_row(&self.window[0], &s));
             self.published += 1;
