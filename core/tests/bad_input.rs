@@ -15,35 +15,7 @@ const INCREMENTS: &str = "t,dthx,dthy,dthz,dvx,dvy,dvz\n";
 const REST: &str = "0,0,0,0,0,-9.8";
 
 /// The FORMATS.md example `run.toml`; line numbers below refer to it.
-const GOOD_TOML: &str = r#"format_version = 1
-[start]
-lat = 45.0
-lon = -75.0
-h = 80.0
-heading = 90.0
-heading_std = 0.5
-static_s = 60.0
-[end]
-lat = 45.001
-lon = -74.99
-h = 79.0
-t = 1234.5
-[imu]
-gyro_arw = 0.3
-gyro_bias_instability = 5
-gyro_bias_tau = 300
-accel_vrw = 0.05
-accel_bias_instability = 50
-accel_bias_tau = 300
-[odometer]
-scale_std = 0.01
-noise_std = 0.02
-[agm]
-position_std = 0.1
-[pipe]
-outer_diameter_m = 0.1683
-joint_length_m = 12.2
-"#;
+const GOOD_TOML: &str = pignav_core::runfolder::FORMATS_EXAMPLE;
 
 fn write(dir: &Path, name: &str, text: impl AsRef<[u8]>) -> PathBuf {
     let p = dir.join(name);

@@ -5,6 +5,37 @@ use crate::InputError;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
+/// The `run.toml` example of FORMATS.md, verbatim: the reference for tests and tools.
+pub const FORMATS_EXAMPLE: &str = r#"format_version = 1
+[start]
+lat = 45.0
+lon = -75.0
+h = 80.0
+heading = 90.0
+heading_std = 0.5
+static_s = 60.0
+[end]
+lat = 45.001
+lon = -74.99
+h = 79.0
+t = 1234.5
+[imu]
+gyro_arw = 0.3
+gyro_bias_instability = 5
+gyro_bias_tau = 300
+accel_vrw = 0.05
+accel_bias_instability = 50
+accel_bias_tau = 300
+[odometer]
+scale_std = 0.01
+noise_std = 0.02
+[agm]
+position_std = 0.1
+[pipe]
+outer_diameter_m = 0.1683
+joint_length_m = 12.2
+"#;
+
 /// The only format version this build reads and writes.
 pub const FORMAT_VERSION: u32 = 1;
 
@@ -233,35 +264,7 @@ fn check_positive(v: f64, max: f64) -> Result<(), String> {
 mod tests {
     use super::*;
 
-    const GOOD: &str = r#"format_version = 1
-[start]
-lat = 45.0
-lon = -75.0
-h = 80.0
-heading = 90.0
-heading_std = 0.5
-static_s = 60.0
-[end]
-lat = 45.001
-lon = -74.99
-h = 79.0
-t = 1234.5
-[imu]
-gyro_arw = 0.3
-gyro_bias_instability = 5
-gyro_bias_tau = 300
-accel_vrw = 0.05
-accel_bias_instability = 50
-accel_bias_tau = 300
-[odometer]
-scale_std = 0.01
-noise_std = 0.02
-[agm]
-position_std = 0.1
-[pipe]
-outer_diameter_m = 0.1683
-joint_length_m = 12.2
-"#;
+    const GOOD: &str = FORMATS_EXAMPLE;
 
     #[test]
     fn reads_the_formats_example_and_round_trips() {

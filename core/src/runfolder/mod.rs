@@ -9,7 +9,9 @@ mod csvio;
 mod records;
 mod sensors;
 
-pub use config::{AgmSpec, EndConfig, ImuSpec, OdometerSpec, PipeSpec, RunConfig, StartConfig};
+pub use config::{
+    AgmSpec, EndConfig, ImuSpec, OdometerSpec, PipeSpec, RunConfig, StartConfig, FORMATS_EXAMPLE,
+};
 pub use csvio::{partial_path, read_all, write_csv, CsvRecord, CsvRowReader, CsvWriter, Row};
 pub use records::{
     AgmRecord, FeatureOut, FeatureRecord, FeatureTruth, JunctionRow, JunctionTruth, Landmark, TallyRow,
