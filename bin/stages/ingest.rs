@@ -126,6 +126,12 @@ impl StageLogic for IngestStage {
             out.send(ODOMETER, watermark::<OdometerBatch>(end))?;
         }
         out.send(AGM, watermark::<AgmWire>(end))?;
+        // The next epoch has begun, so this one is complete: consumers need not wait for
+        // the next epoch's traffic to pass it. The last epoch is never closed, so what
+        // the stages send when the run ends stays in order after it.
+        if self.pending.is_some() {
+            out.close_epoch(epoch)?;
+        }
         Ok(true)
     }
 

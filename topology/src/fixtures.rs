@@ -337,7 +337,7 @@ impl StageLogic for Controller {
                 }
                 out.send(0, c)?;
                 if out.len() > 1 {
-                    out.send(1, *n)?;
+                    out.send(1, n.clone())?;
                 }
                 Ok(())
             }
@@ -354,7 +354,7 @@ struct Pass;
 impl StageLogic for Pass {
     fn on_message(&mut self, input: usize, msg: &Message, out: &mut Outputs<'_>) -> anyhow::Result<()> {
         if input == 0 {
-            out.send(0, *msg)?;
+            out.send(0, msg.clone())?;
         }
         Ok(())
     }

@@ -24,6 +24,8 @@ pub struct StageLatency {
     pub stage: String,
     pub service_ns: Histogram<u64>,
     pub age_ns: Histogram<u64>,
+    /// Age of the end-of-run flush ([`crate::messages::FLAG_FINAL`]).
+    pub final_age_ns: Histogram<u64>,
 }
 
 fn new_hist() -> Histogram<u64> {
@@ -36,6 +38,7 @@ impl StageLatency {
             stage: stage.to_string(),
             service_ns: new_hist(),
             age_ns: new_hist(),
+            final_age_ns: new_hist(),
         }
     }
     pub fn record_service(&mut self, ns: u64) {
@@ -44,10 +47,14 @@ impl StageLatency {
     pub fn record_age(&mut self, ns: u64) {
         self.age_ns.saturating_record(ns.clamp(1, MAX_NS));
     }
+    pub fn record_final_age(&mut self, ns: u64) {
+        self.final_age_ns.saturating_record(ns.clamp(1, MAX_NS));
+    }
     pub fn rows(&self) -> Vec<SummaryRow> {
         vec![
             SummaryRow::of(&self.stage, "service", &self.service_ns),
             SummaryRow::of(&self.stage, "age", &self.age_ns),
+            SummaryRow::of(&self.stage, "final_age", &self.final_age_ns),
         ]
     }
     /// Writes `<stage>.hgrm`, `<stage>.age.hgrm`, `<stage>.summary.csv` into `dir`.
@@ -303,6 +310,7 @@ mod tests {
         a.write(dir.path()).unwrap();
         let mut b = StageLatency::new("b");
         b.record_age(5_000_000);
+        b.record_final_age(30_000_000);
         b.write(dir.path()).unwrap();
         let rows = write_summary(dir.path(), &["a", "b"], &["b"]).unwrap();
         let svc = &rows[0];
@@ -312,10 +320,18 @@ mod tests {
         assert_eq!(svc.count, 1000);
         let e2e = rows.last().unwrap();
         assert_eq!(e2e.stage, "end_to_end");
-        assert!((e2e.p50_us - 5000.0).abs() <= 5.0);
+        assert!(
+            (e2e.p50_us - 5000.0).abs() <= 5.0,
+            "steady-state age only: {e2e:?}"
+        );
+        let fin = rows
+            .iter()
+            .find(|r| r.stage == "b" && r.metric == "final_age")
+            .unwrap();
+        assert!((fin.p50_us - 30_000.0).abs() <= 30.0, "{fin:?}");
         let text = std::fs::read_to_string(dir.path().join("summary.csv")).unwrap();
         assert!(text.starts_with("stage,metric,count,p50,p90,p99,p99.9,max\na,service,1000,"));
-        assert_eq!(text.lines().count(), 1 + 4 + 1);
+        assert_eq!(text.lines().count(), 1 + 6 + 1);
         let hgrm = std::fs::read_to_string(dir.path().join("a.hgrm")).unwrap();
         assert!(hgrm.contains("Total count    =         1000"), "{hgrm}");
         let last_data = hgrm

@@ -21,6 +21,10 @@ pub const FLAG_EOS: u32 = 1;
 /// Header flag: progress only, no payload: "nothing with a smaller (epoch, origin_t_s)
 /// follows on this stream". The stage loop consumes it and never hands it to the logic.
 pub const FLAG_WATERMARK: u32 = 2;
+/// Header flag: sent while a stage finishes the run (its `on_end`), or while handling
+/// such a message: the end-of-run flush. Its age is shutdown latency, recorded apart
+/// from the steady-state age (`final_age` in the latency summary).
+pub const FLAG_FINAL: u32 = 4;
 
 /// Common prefix of every message.
 #[repr(C)]
@@ -40,7 +44,7 @@ pub struct Header {
     pub ingest_mono_ns: u64,
     /// Application-defined sub-kind (free for the producing stage).
     pub kind: u32,
-    /// [`FLAG_EOS`] | [`FLAG_WATERMARK`].
+    /// [`FLAG_EOS`] | [`FLAG_WATERMARK`] | [`FLAG_FINAL`].
     pub flags: u32,
 }
 const _: () = assert!(size_of::<Header>() == 40);
@@ -61,6 +65,18 @@ impl Header {
     }
     pub fn is_watermark(&self) -> bool {
         self.flags & FLAG_WATERMARK != 0
+    }
+    /// The watermark that closes `epoch`: origin time +∞ sorts after every message of
+    /// the epoch, so a consumer knows the stream's next message is of a later epoch
+    /// and its merge need not wait for it.
+    pub fn epoch_close(epoch: u64) -> Self {
+        Header {
+            flags: FLAG_WATERMARK,
+            ..Header::new(epoch, f64::INFINITY, 0)
+        }
+    }
+    pub fn is_epoch_close(&self) -> bool {
+        self.is_watermark() && self.origin_t_s == f64::INFINITY
     }
 }
 
@@ -520,10 +536,18 @@ pub trait Wire: Copy + Send + std::fmt::Debug + 'static {
     fn marker(header: Header) -> Self;
 }
 
+/// The wire type inside a [`Message`], borrowed (publishing copies it once, into
+/// shared memory).
+pub trait WireOf: Sized {
+    /// `Err` names the type the message has instead.
+    fn of(m: &Message) -> Result<&Self, MsgType>;
+    fn into_message(self: Box<Self>) -> Message;
+}
+
 /// Generic code over "the wire type named by a [`MsgType`]".
 pub trait MsgTypeVisitor {
     type Out;
-    fn visit<T: Wire + ZeroCopySend + Into<Message> + TryFrom<Message, Error = MsgType>>(self) -> Self::Out;
+    fn visit<T: Wire + ZeroCopySend + Into<Message> + WireOf>(self) -> Self::Out;
 }
 
 macro_rules! wire_types {
@@ -542,11 +566,11 @@ macro_rules! wire_types {
             }
         }
 
-        /// Any wire message; what the stage loop hands to stage logic. Kept unboxed on
-        /// purpose: a copy per hop is cheaper than an allocation per message.
-        #[allow(clippy::large_enum_variant)]
-        #[derive(Debug, Clone, Copy, PartialEq)]
-        pub enum Message { $( $variant($ty), )* }
+        /// Any wire message; what the stage loop hands to stage logic. Boxed: moving a
+        /// message is then a pointer copy, not the 12 KB of the largest wire type (that
+        /// copy per move was 15 % of a max-speed replay's CPU, BENCHMARKS.md).
+        #[derive(Debug, Clone, PartialEq)]
+        pub enum Message { $( $variant(Box<$ty>), )* }
 
         impl Message {
             pub fn header(&self) -> &Header {
@@ -560,7 +584,7 @@ macro_rules! wire_types {
             }
             /// A payload-less message of type `t`.
             pub fn marker(t: MsgType, header: Header) -> Message {
-                match t { $( MsgType::$variant => Message::$variant(<$ty as Wire>::marker(header)), )* }
+                match t { $( MsgType::$variant => Message::$variant(Box::new(<$ty as Wire>::marker(header))), )* }
             }
         }
 
@@ -575,13 +599,16 @@ macro_rules! wire_types {
                 }
             }
             impl From<$ty> for Message {
-                fn from(m: $ty) -> Message { Message::$variant(m) }
+                fn from(m: $ty) -> Message { Message::$variant(Box::new(m)) }
             }
-            impl TryFrom<Message> for $ty {
-                type Error = MsgType;
-                fn try_from(m: Message) -> Result<$ty, MsgType> {
+            impl From<Box<$ty>> for Message {
+                fn from(m: Box<$ty>) -> Message { Message::$variant(m) }
+            }
+            impl WireOf for $ty {
+                fn of(m: &Message) -> Result<&$ty, MsgType> {
                     match m { Message::$variant(v) => Ok(v), other => Err(other.msg_type()) }
                 }
+                fn into_message(self: Box<Self>) -> Message { Message::$variant(self) }
             }
         )*
 

@@ -180,6 +180,9 @@ struct RawTopology {
 pub struct OutputSpec {
     pub name: String,
     pub ty: MsgType,
+    /// Some consumer takes this output as a feedback input: the stage loop sends it no
+    /// epoch closes (feedback epochs strictly increase and are gated on their own).
+    pub feeds_feedback: bool,
 }
 
 /// One input edge.
@@ -354,11 +357,24 @@ impl Topology {
                     .map(|o| OutputSpec {
                         name: o.name.clone(),
                         ty: outputs[s.name.as_str()][o.name.as_str()],
+                        feeds_feedback: false,
                     })
                     .collect(),
             });
         }
-        let t = Topology { stages };
+        let mut t = Topology { stages };
+        let feedback_edges: HashSet<(String, String)> = t
+            .stages
+            .iter()
+            .flat_map(|s| s.inputs.iter())
+            .filter(|i| i.feedback_delay_epochs.is_some())
+            .map(|i| (i.from_stage.clone(), i.from_output.clone()))
+            .collect();
+        for s in &mut t.stages {
+            for o in &mut s.outputs {
+                o.feeds_feedback = feedback_edges.contains(&(s.name.clone(), o.name.clone()));
+            }
+        }
         for s in &t.stages {
             for o in &s.outputs {
                 let n = t.consumers(&s.name, &o.name).len();

@@ -5,12 +5,19 @@
 //!
 //! Every message carries `(epoch, origin_t_s)`; each stream is non-decreasing in that key.
 //!
-//! * **Forward inputs** are merged: the loop waits until *every* forward input that has
-//!   not ended holds a message (data or watermark), then hands the logic the one with the
-//!   smallest key `(epoch, origin_t_s, input index, seq)`. Because no input can later
-//!   deliver anything smaller, the order is a function of the data alone. Watermarks
-//!   ([`crate::messages::FLAG_WATERMARK`]) only advance the merge; the logic never sees them. Sparse
-//!   streams must therefore send a watermark at least once per epoch.
+//! * **Forward inputs** are merged: the loop hands the logic the held message with the
+//!   smallest key `(epoch, origin_t_s, input index, seq)` once no other forward input can
+//!   still deliver a smaller one — it holds a later message, it ended, or the last key it
+//!   sent is already larger (streams never go back). Because of that proof the order is a
+//!   function of the data alone, whatever arrives when. Watermarks
+//!   ([`crate::messages::FLAG_WATERMARK`]) only advance the merge; the logic never sees
+//!   them. Sparse streams must therefore send a watermark at least once per epoch.
+//! * **Epoch closes** ([`Header::epoch_close`], a watermark at origin time +∞): "nothing
+//!   more of epoch k follows". A source sends them with [`Outputs::close_epoch`]; every
+//!   other stage forwards a close of epoch k on its outputs as soon as all its forward
+//!   inputs closed k (the logic keys what it sends by the message it handles, so it can
+//!   send nothing of epoch k after that). Without them a merge would hold the last
+//!   message of an epoch until the next epoch's traffic shows up: one epoch of latency.
 //! * **Feedback inputs** (`feedback_delay_epochs = D`): a feedback message of epoch k is
 //!   applied right before the first forward message of epoch ≥ k + D. Before handling a
 //!   forward message of epoch e ≥ D the loop *blocks* until the feedback stream has
@@ -25,7 +32,7 @@
 //! A stage without inputs is a source: `produce` is called until it returns false.
 
 use crate::latency::StageLatency;
-use crate::messages::{mono_now_ns, Message, FLAG_EOS};
+use crate::messages::{mono_now_ns, Header, Message, MsgType, FLAG_EOS, FLAG_FINAL};
 use crate::spec::StageSpec;
 use crate::transport::{Publisher, StopFlag, Subscriber, TransportError};
 use std::cmp::Ordering;
@@ -56,10 +63,19 @@ pub trait StageLogic {
 pub struct Outputs<'a> {
     ports: Vec<Box<dyn Publisher<Message> + 'a>>,
     names: Vec<String>,
+    types: Vec<MsgType>,
+    /// Ports read as feedback get no epoch closes.
+    feeds_feedback: Vec<bool>,
     next_seq: Vec<u64>,
+    /// Epoch of the last message sent per port.
+    last_epoch: Vec<Option<u64>>,
+    /// Last epoch closed per port.
+    closed: Vec<Option<u64>>,
     latency: StageLatency,
     record_age_on_send: bool,
     arrival_ns: u64,
+    /// [`FLAG_FINAL`] while the run is being finished: set on everything sent.
+    final_flag: u32,
 }
 
 impl Outputs<'_> {
@@ -73,6 +89,16 @@ impl Outputs<'_> {
             .get_mut(port)
             .ok_or_else(|| anyhow::anyhow!("output index {port} out of range (stage has {n})"))?;
         let h = m.header_mut();
+        if self.closed[port].is_some_and(|c| h.epoch <= c) && !h.is_epoch_close() {
+            anyhow::bail!(
+                "output '{}': message of epoch {} after epoch {} was closed",
+                self.names[port],
+                h.epoch,
+                self.closed[port].unwrap_or_default()
+            );
+        }
+        self.last_epoch[port] = Some(h.epoch);
+        h.flags |= self.final_flag;
         h.seq = self.next_seq[port];
         h.flags &= !FLAG_EOS;
         self.next_seq[port] += 1;
@@ -80,6 +106,19 @@ impl Outputs<'_> {
         p.publish(&m)?;
         if self.record_age_on_send && ingest != 0 {
             self.latency.record_age(mono_now_ns().saturating_sub(ingest));
+        }
+        Ok(())
+    }
+    /// Closes `epoch` on every forward output ([`Header::epoch_close`]): promises that
+    /// nothing more of that epoch is sent. A port already past it needs no close.
+    pub fn close_epoch(&mut self, epoch: u64) -> anyhow::Result<()> {
+        for p in 0..self.ports.len() {
+            let passed = self.last_epoch[p].is_some_and(|e| e > epoch);
+            if self.feeds_feedback[p] || passed || self.closed[p].is_some_and(|c| c >= epoch) {
+                continue;
+            }
+            self.send(p, Message::marker(self.types[p], Header::epoch_close(epoch)))?;
+            self.closed[p] = Some(epoch);
         }
         Ok(())
     }
@@ -191,6 +230,8 @@ struct InState<'a> {
     handled: u64,
     /// Last (epoch, origin_t_s) seen, for the ordering contract.
     last_key: Option<(u64, f64)>,
+    /// Last epoch the producer closed.
+    closed_epoch: Option<u64>,
 }
 
 fn key_cmp(a: &Message, ia: usize, b: &Message, ib: usize) -> Ordering {
@@ -244,6 +285,7 @@ impl<'a> Loop<'a, '_> {
             // the producer was restarted (its numbering starts again): an unknown loss
             st.resets += 1;
             st.last_key = None;
+            st.closed_epoch = None;
         }
         st.next_seq = h.seq + 1;
         if h.is_eos() {
@@ -273,8 +315,58 @@ impl<'a> Loop<'a, '_> {
             }
         }
         st.last_key = Some(key);
-        st.head = Some(m);
+        if h.is_epoch_close() {
+            st.closed_epoch = Some(h.epoch);
+        }
+        // A forward watermark's whole news is its key, now in `last_key`.
+        if !(h.is_watermark() && st.input.feedback_delay_epochs.is_none()) {
+            st.head = Some(m);
+        }
         Ok(())
+    }
+
+    /// A forward input that may still deliver something that sorts before `cand` (the
+    /// input holding the smallest message), so it must be waited for: the one furthest
+    /// behind, because it also holds back the epoch close this stage forwards.
+    fn undecided_input(&self, cand: Option<usize>) -> Option<usize> {
+        let cand = cand.and_then(|b| Some((b, *self.ins[b].head.as_ref()?.header())));
+        let undecided = |(i, s): &(usize, &InState<'_>)| {
+            if s.input.feedback_delay_epochs.is_some() || s.ended || s.head.is_some() {
+                return false;
+            }
+            let (Some((b, h)), Some(last)) = (cand, s.last_key) else {
+                return true;
+            };
+            // i's next key is >= `last`; ties go by input index.
+            let order = h.epoch.cmp(&last.0).then(h.origin_t_s.total_cmp(&last.1));
+            !(order == Ordering::Less || (order == Ordering::Equal && b < *i))
+        };
+        let behind = |a: &(usize, &InState<'_>), b: &(usize, &InState<'_>)| {
+            match (a.1.last_key, b.1.last_key) {
+                (None, None) => Ordering::Equal,
+                (None, Some(_)) => Ordering::Less,
+                (Some(_), None) => Ordering::Greater,
+                (Some(x), Some(y)) => x.0.cmp(&y.0).then(x.1.total_cmp(&y.1)),
+            }
+            .then(a.0.cmp(&b.0))
+        };
+        self.ins
+            .iter()
+            .enumerate()
+            .filter(undecided)
+            .min_by(behind)
+            .map(|(i, _)| i)
+    }
+
+    /// The epoch every forward input closed (none while one has not, or all ended).
+    fn closed_epoch(&self) -> Option<u64> {
+        let mut open = self
+            .ins
+            .iter()
+            .filter(|s| s.input.feedback_delay_epochs.is_none() && !s.ended)
+            .peekable();
+        open.peek()?;
+        open.map(|s| s.closed_epoch).min().flatten()
     }
 
     fn forward_min(&self) -> Option<usize> {
@@ -346,6 +438,7 @@ pub fn run_stage<'a>(
                 resets: 0,
                 handled: 0,
                 last_key: None,
+                closed_epoch: None,
             })
             .collect(),
         cfg,
@@ -353,10 +446,15 @@ pub fn run_stage<'a>(
     let mut out = Outputs {
         ports: outputs,
         names: output_names,
+        types: spec.outputs.iter().map(|o| o.ty).collect(),
+        feeds_feedback: spec.outputs.iter().map(|o| o.feeds_feedback).collect(),
         next_seq: vec![0; n_out],
+        last_epoch: vec![None; n_out],
+        closed: vec![None; n_out],
         latency: std::mem::replace(latency, StageLatency::new(spec_name)),
         record_age_on_send: is_source,
         arrival_ns: 0,
+        final_flag: 0,
     };
     let logic_err = |e: anyhow::Error| StageError::Logic {
         stage: spec_name.to_string(),
@@ -378,24 +476,24 @@ pub fn run_stage<'a>(
         }
     } else {
         loop {
-            for i in 0..lp.ins.len() {
-                if lp.ins[i].input.feedback_delay_epochs.is_none() {
-                    while !lp.ins[i].ended && lp.ins[i].head.is_none() {
-                        lp.fetch(i)?;
-                    }
-                }
+            if let Some(c) = lp.closed_epoch() {
+                out.close_epoch(c).map_err(logic_err)?;
             }
-            let Some(b) = lp.forward_min() else { break };
+            let cand = lp.forward_min();
+            if let Some(i) = lp.undecided_input(cand) {
+                lp.fetch(i)?;
+                continue;
+            }
+            let Some(b) = cand else { break };
             let epoch = lp.ins[b].head.as_ref().map(|m| m.header().epoch).unwrap_or(0);
             gate_feedback(&mut lp, epoch, logic, &mut out).map_err(|e| match e {
                 GateError::Stage(s) => s,
                 GateError::Logic(e) => logic_err(e),
             })?;
             let Some(m) = lp.ins[b].head.take() else { break };
-            if !m.header().is_watermark() {
-                deliver(&mut lp, b, &m, logic, &mut out).map_err(logic_err)?;
-            }
+            deliver(&mut lp, b, &m, logic, &mut out).map_err(logic_err)?;
         }
+        out.final_flag = FLAG_FINAL;
         logic.on_end(&mut out).map_err(logic_err)?;
     }
     for p in 0..n_out {
@@ -485,12 +583,21 @@ fn deliver(
     out: &mut Outputs<'_>,
 ) -> anyhow::Result<()> {
     let t0 = mono_now_ns();
+    let is_final = m.header().flags & FLAG_FINAL != 0;
+    out.final_flag = if is_final { FLAG_FINAL } else { 0 };
     logic.on_message(i, m, out)?;
+    out.final_flag = 0;
     let t1 = mono_now_ns();
     out.latency.record_service(t1.saturating_sub(t0));
     let ingest = m.header().ingest_mono_ns;
-    if ingest != 0 {
-        out.latency.record_age(t1.saturating_sub(ingest));
+    // A correction is D epochs old by design when it applies; its age says nothing of
+    // the pipeline's latency.
+    if ingest != 0 && lp.ins[i].input.feedback_delay_epochs.is_none() {
+        if is_final {
+            out.latency.record_final_age(t1.saturating_sub(ingest));
+        } else {
+            out.latency.record_age(t1.saturating_sub(ingest));
+        }
     }
     lp.ins[i].handled += 1;
     Ok(())
@@ -499,7 +606,7 @@ fn deliver(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::messages::{CorrectionWire, Header, Watermark, FLAG_WATERMARK};
+    use crate::messages::{CorrectionWire, Watermark, FLAG_WATERMARK};
     use crate::spec::Topology;
     use crate::transport::chan::ChanSubscriber;
     use crossbeam_channel::{bounded, Sender};
@@ -530,16 +637,17 @@ outputs = [{ name = "y", type = "watermark" }]
         let mut h = Header::new(epoch, t, 0);
         h.seq = seq;
         h.flags = flags;
-        Message::Watermark(Watermark { header: h })
+        Watermark { header: h }.into()
     }
     fn fb(seq: u64, epoch: u64, flags: u32) -> Message {
         let mut h = Header::new(epoch, 0.0, 0);
         h.seq = seq;
         h.flags = flags;
-        Message::Correction(CorrectionWire {
+        CorrectionWire {
             header: h,
             ..Default::default()
-        })
+        }
+        .into()
     }
     fn feed(tx: &Sender<Message>, msgs: Vec<Message>) {
         for m in msgs {
@@ -624,6 +732,124 @@ outputs = [{ name = "y", type = "watermark" }]
             "fb epoch 3 would apply at 5 > last epoch"
         );
         assert_eq!(rep.total_loss(), 0);
+    }
+
+    const CLOSE_TOPO: &str = r#"
+[[stage]]
+name = "a"
+outputs = [{ name = "x", type = "watermark" }]
+[[stage]]
+name = "b"
+outputs = [{ name = "y", type = "watermark" }]
+[[stage]]
+name = "m"
+inputs = [{ from = "a.x" }, { from = "b.y" }]
+outputs = [{ name = "z", type = "watermark" }]
+[[stage]]
+name = "c"
+inputs = [{ from = "m.z" }]
+"#;
+
+    /// Forwards every message it handles on output 0.
+    struct Relay;
+    impl StageLogic for Relay {
+        fn on_message(&mut self, _: usize, msg: &Message, out: &mut Outputs<'_>) -> anyhow::Result<()> {
+            out.send(0, msg.clone())
+        }
+    }
+
+    fn close(seq: u64, epoch: u64) -> Message {
+        let mut h = Header::epoch_close(epoch);
+        h.seq = seq;
+        Watermark { header: h }.into()
+    }
+
+    #[test]
+    fn epoch_closes_release_the_merge_and_are_forwarded_before_the_next_epoch_exists() {
+        let topo = Topology::parse(CLOSE_TOPO, "t.toml").unwrap();
+        let spec = topo.stage("m").unwrap().clone();
+        let stop = StopFlag::new();
+        let (tx_x, rx_x) = bounded::<Message>(16);
+        let (tx_y, rx_y) = bounded::<Message>(16);
+        let (tx_z, rx_z) = bounded::<Message>(16);
+        // Epoch 0 on both inputs, each closed; epoch 1 is held back until m has passed
+        // on epoch 0 and its close, so m must not need it to get there.
+        feed(&tx_x, vec![wm(0, 0, 0.2, 0), close(1, 0)]);
+        feed(&tx_y, vec![wm(0, 0, 0.5, 0), close(1, 0)]);
+        let watcher = std::thread::spawn(move || {
+            let mut seen = Vec::new();
+            while let Ok(m) = rx_z.recv_timeout(Duration::from_secs(10)) {
+                let h = *m.header();
+                seen.push((h.epoch, h.origin_t_s, h.is_watermark()));
+                if h.is_epoch_close() {
+                    feed(&tx_x, vec![wm(2, 1, 1.0, 0), wm(3, 0, 0.0, FLAG_EOS)]);
+                    feed(&tx_y, vec![wm(2, 0, 0.0, FLAG_EOS)]);
+                }
+                if h.is_eos() {
+                    break;
+                }
+            }
+            seen
+        });
+        let subs: Vec<Box<dyn Subscriber<Message>>> = vec![
+            Box::new(ChanSubscriber::new("x".into(), rx_x, stop.clone())),
+            Box::new(ChanSubscriber::new("y".into(), rx_y, stop.clone())),
+        ];
+        let pubs: Vec<Box<dyn Publisher<Message>>> = vec![Box::new(
+            crate::transport::chan::ChanPublisher::new("z".into(), vec![tx_z], stop.clone()),
+        )];
+        let mut lat = StageLatency::new("m");
+        let cfg = LoopConfig {
+            idle_tick: Duration::from_millis(10),
+            stop,
+        };
+        let rep = run_stage(&spec, &mut Relay, subs, pubs, &mut lat, &cfg).unwrap();
+        let seen = watcher.join().unwrap();
+        assert_eq!(
+            seen,
+            vec![
+                (0, 0.2, false),
+                (0, 0.5, false),
+                (0, f64::INFINITY, true),
+                (1, 1.0, false),
+                (0, 0.0, false)
+            ],
+            "epoch 0 and its close go out before epoch 1 is sent, then epoch 1 and EOS"
+        );
+        assert_eq!(rep.handled, vec![2, 1]);
+    }
+
+    #[test]
+    fn a_stage_sending_into_an_epoch_it_closed_is_an_error() {
+        let topo = Topology::parse(CLOSE_TOPO, "t.toml").unwrap();
+        let spec = topo.stage("a").unwrap().clone();
+        let stop = StopFlag::new();
+        let (tx, _rx) = bounded::<Message>(16);
+        struct Late;
+        impl StageLogic for Late {
+            fn on_message(&mut self, _: usize, _: &Message, _: &mut Outputs<'_>) -> anyhow::Result<()> {
+                Ok(())
+            }
+            fn produce(&mut self, out: &mut Outputs<'_>) -> anyhow::Result<bool> {
+                out.send(0, wm(0, 3, 1.0, 0))?;
+                out.close_epoch(3)?;
+                out.send(0, wm(0, 3, 2.0, 0))?;
+                Ok(false)
+            }
+        }
+        let pubs: Vec<Box<dyn Publisher<Message>>> = vec![Box::new(
+            crate::transport::chan::ChanPublisher::new("x".into(), vec![tx], stop.clone()),
+        )];
+        let mut lat = StageLatency::new("a");
+        let cfg = LoopConfig {
+            idle_tick: Duration::from_millis(10),
+            stop,
+        };
+        let e = run_stage(&spec, &mut Late, vec![], pubs, &mut lat, &cfg).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "stage 'a': output 'x': message of epoch 3 after epoch 3 was closed"
+        );
     }
 
     #[test]

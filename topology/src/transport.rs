@@ -168,7 +168,7 @@ pub mod chan {
 /// Processes mode: iceoryx2 0.10 shared memory.
 pub mod ipc {
     use super::*;
-    use crate::messages::{services, MsgType, MsgTypeVisitor, Wire};
+    use crate::messages::{services, MsgType, MsgTypeVisitor, Wire, WireOf};
     use crate::spec::Topology;
     use iceoryx2::port::listener::Listener;
     use iceoryx2::port::notifier::Notifier;
@@ -424,16 +424,16 @@ pub mod ipc {
             Ok(true)
         }
 
-        fn try_take(&mut self) -> Result<Option<W>, TransportError> {
+        fn try_take(&mut self) -> Result<Option<Box<W>>, TransportError> {
             match self.subscriber.receive().map_err(|e| ipc_err(&self.label, e))? {
-                Some(s) => Ok(Some(*s)),
+                Some(s) => Ok(Some(Box::new(*s))),
                 None => Ok(None),
             }
         }
     }
 
-    impl<W: Wire + ZeroCopySend> Subscriber<W> for IpcSubscriber<W> {
-        fn recv_timeout(&mut self, timeout: Duration) -> Result<Option<W>, TransportError> {
+    impl<W: Wire + ZeroCopySend> Subscriber<Box<W>> for IpcSubscriber<W> {
+        fn recv_timeout(&mut self, timeout: Duration) -> Result<Option<Box<W>>, TransportError> {
             if let Some(m) = self.try_take()? {
                 return Ok(Some(m));
             }
@@ -460,20 +460,18 @@ pub mod ipc {
     /// Type-erased ports, so the stage loop sees `Message`s.
     pub struct Erased<P>(pub P);
 
-    impl<W: Wire + ZeroCopySend + TryFrom<Message, Error = MsgType>> Publisher<Message>
-        for Erased<IpcPublisher<W>>
-    {
+    impl<W: Wire + ZeroCopySend + WireOf> Publisher<Message> for Erased<IpcPublisher<W>> {
         fn publish(&mut self, msg: &Message) -> Result<(), TransportError> {
-            let w = W::try_from(*msg).map_err(|t| TransportError::WrongType(self.0.params.label(), t))?;
-            self.0.publish(&w)
+            let w = W::of(msg).map_err(|t| TransportError::WrongType(self.0.params.label(), t))?;
+            self.0.publish(w)
         }
         fn lost(&self) -> u64 {
             self.0.lost()
         }
     }
-    impl<W: Wire + ZeroCopySend + Into<Message>> Subscriber<Message> for Erased<IpcSubscriber<W>> {
+    impl<W: Wire + ZeroCopySend + WireOf> Subscriber<Message> for Erased<IpcSubscriber<W>> {
         fn recv_timeout(&mut self, timeout: Duration) -> Result<Option<Message>, TransportError> {
-            Ok(self.0.recv_timeout(timeout)?.map(Into::into))
+            Ok(self.0.recv_timeout(timeout)?.map(WireOf::into_message))
         }
         fn on_idle(&mut self) {
             self.0.on_idle()
@@ -487,12 +485,12 @@ pub mod ipc {
     pub trait ReadySubscriber: Subscriber<Message> {
         fn try_announce(&mut self) -> Result<bool, TransportError>;
     }
-    impl<W: Wire + ZeroCopySend + TryFrom<Message, Error = MsgType>> ReadyPublisher for Erased<IpcPublisher<W>> {
+    impl<W: Wire + ZeroCopySend + WireOf> ReadyPublisher for Erased<IpcPublisher<W>> {
         fn poll_ready(&mut self) -> Result<bool, TransportError> {
             self.0.poll_ready()
         }
     }
-    impl<W: Wire + ZeroCopySend + Into<Message>> ReadySubscriber for Erased<IpcSubscriber<W>> {
+    impl<W: Wire + ZeroCopySend + WireOf> ReadySubscriber for Erased<IpcSubscriber<W>> {
         fn try_announce(&mut self) -> Result<bool, TransportError> {
             self.0.try_announce()
         }
@@ -501,18 +499,14 @@ pub mod ipc {
     struct MakePub<'a>(&'a IpcNode, EdgeParams);
     impl MsgTypeVisitor for MakePub<'_> {
         type Out = Result<Box<dyn ReadyPublisher>, TransportError>;
-        fn visit<T: Wire + ZeroCopySend + Into<Message> + TryFrom<Message, Error = MsgType>>(
-            self,
-        ) -> Self::Out {
+        fn visit<T: Wire + ZeroCopySend + Into<Message> + WireOf>(self) -> Self::Out {
             Ok(Box::new(Erased(IpcPublisher::<T>::create(self.0, self.1)?)))
         }
     }
     struct MakeSub<'a>(&'a IpcNode, EdgeParams, usize, usize);
     impl MsgTypeVisitor for MakeSub<'_> {
         type Out = Result<Box<dyn ReadySubscriber>, TransportError>;
-        fn visit<T: Wire + ZeroCopySend + Into<Message> + TryFrom<Message, Error = MsgType>>(
-            self,
-        ) -> Self::Out {
+        fn visit<T: Wire + ZeroCopySend + Into<Message> + WireOf>(self) -> Self::Out {
             Ok(Box::new(Erased(IpcSubscriber::<T>::create(
                 self.0, self.1, self.2, self.3,
             )?)))
