@@ -13,6 +13,12 @@ pub struct PignavConfig {
     pub detector: pignav_detector::DetectorConfig,
     pub filter: pignav_filter::FilterConfig,
     pub smoother: pignav_smoother::SmootherConfig,
+    /// `[writer]`, `[writer.tally]`, `[writer.mcap]`: result files and recording.
+    pub writer: pignav_writer::WriterConfig,
+    /// How this run talks to its operator (progress, status line, live view): set from
+    /// the command line by `pignav run`, never from the file.
+    #[serde(skip)]
+    pub operator: crate::operator::OperatorOptions,
 }
 
 /// How the stages cut the stream into epochs and start up.
@@ -66,6 +72,56 @@ impl PignavConfig {
                 path.display()
             );
         }
+        if let Err((field, message)) = cfg.writer.check() {
+            anyhow::bail!("{}: field 'writer.{field}': {message}", path.display());
+        }
         Ok(cfg)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn load(text: &str) -> Result<PignavConfig> {
+        let dir = tempfile::tempdir()?;
+        let path = dir.path().join("pignav.toml");
+        std::fs::write(&path, text)?;
+        PignavConfig::load(Some(&path))
+    }
+
+    #[test]
+    fn writer_tables_set_the_tally_the_recording_and_the_centreline() {
+        let c = load(
+            "[writer]\ncentreline_spacing_m = 5.0\n[writer.tally]\nbend_threshold_per_km = 50.0\n\
+             [writer.mcap]\ncompression = \"lz4\"\nflush_every_s = 2.5\n",
+        )
+        .unwrap();
+        assert_eq!(c.writer.centreline_spacing_m, 5.0);
+        assert_eq!(c.writer.tally.bend_threshold_per_km, 50.0);
+        // Keys not given keep their defaults.
+        assert_eq!(
+            c.writer.tally.weld_max_span_m,
+            pignav_writer::TallyConfig::default().weld_max_span_m
+        );
+        assert_eq!(c.writer.mcap.compression, "lz4");
+        assert_eq!(c.writer.mcap.flush_every_s, 2.5);
+        assert_eq!(load("").unwrap().writer, pignav_writer::WriterConfig::default());
+    }
+
+    #[test]
+    fn bad_writer_values_name_the_file_line_and_field() {
+        let e = load("[writer.tally]\nbend_threshold_per_km = -1.0\n")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.ends_with("field 'writer.tally.bend_threshold_per_km': must be a positive number, got -1"),
+            "{e}"
+        );
+        let e = load("[writer]\n\nspacing = 1.0\n").unwrap_err().to_string();
+        assert!(e.contains("pignav.toml:3:") && e.contains("spacing"), "{e}");
+        // The operator options come from the command line only.
+        let e = load("[operator]\nprogress = true\n").unwrap_err().to_string();
+        assert!(e.contains("operator"), "{e}");
     }
 }

@@ -3,6 +3,7 @@
 
 mod config;
 mod feed;
+mod operator;
 mod run;
 mod stages;
 

@@ -2,6 +2,7 @@
 //! declared topology to the engine, as threads or as one process per stage.
 
 use crate::config::PignavConfig;
+use crate::operator::{OperatorOptions, StatusLine};
 use crate::stages::{make_logic, StageContext};
 use crate::{Mode, SmootherMode, Speed};
 use anyhow::{Context, Result};
@@ -40,6 +41,15 @@ pub struct PipelineArgs {
     /// (until the end-of-run frame); --input still gives run.toml, agm and features.
     #[arg(long)]
     pub udp: Option<std::net::SocketAddr>,
+    /// Serve the run's channels (those of run.mcap) as a Foxglove WebSocket on this
+    /// loopback address while the run lasts; needs a build with `--features live`.
+    #[arg(long, value_name = "ADDR", num_args = 0..=1,
+          default_missing_value = crate::operator::LIVE_DEFAULT)]
+    pub live: Option<std::net::SocketAddr>,
+    /// Draw progress bars on stderr (`pignav run` sets it for its stage processes when
+    /// its stderr is a terminal and not --quiet).
+    #[arg(long, hide = true)]
+    pub progress: bool,
 }
 
 #[derive(clap::Args, Debug)]
@@ -78,7 +88,9 @@ fn feedback_delay(topo: &Topology) -> u64 {
 
 fn context(args: &PipelineArgs, topo: &Topology) -> Result<StageContext> {
     let run = RunFolder::open(&args.input)?;
-    let config = PignavConfig::load(args.config.as_deref())?;
+    let mut config = PignavConfig::load(args.config.as_deref())?;
+    let paced_or_live = args.udp.is_some() || args.speed != Speed::Max;
+    config.operator = OperatorOptions::new(args.progress, paced_or_live, args.live);
     Ok(StageContext {
         run,
         out: args.out.clone(),
@@ -125,6 +137,12 @@ fn stage_args(args: &PipelineArgs) -> Vec<String> {
     if let Some(a) = &args.udp {
         v.extend(["--udp".to_owned(), a.to_string()]);
     }
+    if let Some(a) = &args.live {
+        v.extend(["--live".to_owned(), a.to_string()]);
+    }
+    if args.progress {
+        v.push("--progress".to_owned());
+    }
     v
 }
 
@@ -138,7 +156,10 @@ fn run_id() -> String {
 }
 
 pub fn run(args: &RunArgs, quiet: bool) -> Result<()> {
-    let p = &args.pipeline;
+    let mut pipeline = args.pipeline.clone();
+    pipeline.progress |= crate::operator::terminal_wanted(quiet);
+    let p = &pipeline;
+    crate::operator::check_live(p.live)?;
     let topo = topology(p)?;
     let ctx = context(p, &topo)?;
     std::fs::create_dir_all(&p.out).with_context(|| format!("{}: cannot create", p.out.display()))?;
@@ -148,6 +169,17 @@ pub fn run(args: &RunArgs, quiet: bool) -> Result<()> {
         latency_dir: Some(latency_dir.clone()),
         ..RunOptions::default()
     };
+    if let (Some(addr), false) = (p.live, quiet) {
+        eprintln!(
+            "live view: Foxglove WebSocket on ws://{addr} while the run lasts \
+             (Foxglove: Open connection → Foxglove WebSocket)"
+        );
+    }
+    let (events_tx, events_rx) = crossbeam_channel::unbounded();
+    let status = ctx.config.operator.status.then(|| {
+        let events = (args.mode == Mode::Processes).then_some(events_rx);
+        StatusLine::start(&latency_dir, p.udp.is_some(), events)
+    });
     let started = Instant::now();
     match args.mode {
         Mode::Threads => {
@@ -158,6 +190,9 @@ pub fn run(args: &RunArgs, quiet: bool) -> Result<()> {
             cmd.args.extend(stage_args(p));
             let mut cfg = SupervisorConfig::new(&run_id(), cmd);
             cfg.timeout = Duration::from_secs(24 * 3600);
+            if status.is_some() {
+                cfg.events = Some(events_tx);
+            }
             let rep = supervise(&topo, &cfg)?;
             match rep.end {
                 RunEnd::Completed => {}
@@ -167,6 +202,7 @@ pub fn run(args: &RunArgs, quiet: bool) -> Result<()> {
         }
     }
     let wall = started.elapsed();
+    drop(status);
     let names: Vec<&str> = topo.stages.iter().map(|s| s.name.as_str()).collect();
     let rows = write_summary(&latency_dir, &names, &topo.sinks()).map_err(anyhow::Error::msg)?;
     let imu_period_us = ctx.config.engine.epoch_s * 1e6;
@@ -245,6 +281,8 @@ pub fn demo(scenario: &str, seed: u64, keep: Option<&Path>, quiet: bool) -> Resu
             smoother: SmootherMode::Full,
             no_junctions: false,
             udp: None,
+            live: None,
+            progress: false,
         },
         mode: Mode::Processes,
     };

@@ -16,7 +16,7 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 const PIGNAV: &str = env!("CARGO_BIN_EXE_pignav");
-/// The writer's vertex spacing along `distance` (bin/stages/writer.rs).
+/// The writer's default vertex spacing along `distance` (pignav.toml `[writer] centreline_spacing_m`).
 const SPACING_M: f64 = 1.0;
 const LIMIT: Duration = Duration::from_secs(30);
 

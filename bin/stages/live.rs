@@ -4,22 +4,31 @@
 //! the ingest knows which it is.
 
 use super::StageContext;
+use crate::operator::{IngestStatus, ReplayBar, StatusPublisher, INGEST_STATUS};
 use anyhow::{Context, Result};
+use pignav_core::runfolder::names;
 use pignav_ingest::live::{LiveConfig, LiveReplay};
 use pignav_ingest::{IngestStats, RunReplay, SensorEvent};
 use std::path::Path;
 
+/// The operator's view of the source (`crate::operator`): off unless stderr is a terminal.
 pub enum EventSource {
-    Files(Box<RunReplay>),
-    Live(Box<LiveReplay>),
+    /// A file replay, with its progress bar.
+    Files(Box<RunReplay>, Option<ReplayBar>),
+    /// Live frames, publishing their losses for the status line.
+    Live(Box<LiveReplay>, Option<StatusPublisher>),
 }
 
 impl EventSource {
     /// Live when the context names a UDP address (the socket is bound here, so frames
     /// sent after the "listening" line on stderr are received).
     pub fn open(ctx: &StageContext) -> Result<Self> {
+        let operator = &ctx.config.operator;
         let Some(addr) = ctx.udp else {
-            return Ok(Self::Files(Box::new(RunReplay::open(&ctx.run)?)));
+            // A paced replay shows the status line instead of the bar.
+            let bar =
+                (operator.progress && !operator.status).then(|| ReplayBar::new(&ctx.run.path(names::IMU)));
+            return Ok(Self::Files(Box::new(RunReplay::open(&ctx.run)?), bar));
         };
         let live = LiveReplay::bind(addr, &LiveConfig::default())
             .with_context(|| format!("--udp {addr}: cannot bind"))?;
@@ -28,31 +37,34 @@ impl EventSource {
             live.local_addr(),
             live.stats().recv_buffer_bytes
         );
-        Ok(Self::Live(Box::new(live)))
+        let status = operator
+            .status
+            .then(|| StatusPublisher::new(&ctx.out.join(names::LATENCY_DIR), INGEST_STATUS));
+        Ok(Self::Live(Box::new(live), status))
     }
 
     pub fn is_live(&self) -> bool {
-        matches!(self, Self::Live(_))
+        matches!(self, Self::Live(..))
     }
 
     /// Odometer wheels when known up front (files); 0 live, where the frames tell.
     pub fn wheels(&self) -> u32 {
         match self {
-            Self::Files(r) => r.wheels() as u32,
-            Self::Live(_) => 0,
+            Self::Files(r, _) => r.wheels() as u32,
+            Self::Live(..) => 0,
         }
     }
 
     pub fn stats(&self) -> IngestStats {
         match self {
-            Self::Files(r) => r.stats(),
-            Self::Live(_) => IngestStats::default(),
+            Self::Files(r, _) => r.stats(),
+            Self::Live(..) => IngestStats::default(),
         }
     }
 
     /// The live losses as stage counters (`<stage>.counters.csv`); none for files.
     pub fn live_counters(&self) -> Vec<(String, u64)> {
-        let Self::Live(live) = self else {
+        let Self::Live(live, _) = self else {
             return Vec::new();
         };
         let s = live.stats();
@@ -74,8 +86,28 @@ impl Iterator for EventSource {
 
     fn next(&mut self) -> Option<Self::Item> {
         match self {
-            Self::Files(r) => r.next().map(|e| e.map_err(anyhow::Error::from)),
-            Self::Live(l) => l.next().map(|e| e.context("live ingest: socket")),
+            Self::Files(r, bar) => {
+                let e = r.next();
+                if let Some(bar) = bar {
+                    match &e {
+                        Some(Ok(ev)) => bar.on_event(ev.t_s()),
+                        _ => bar.finish(),
+                    }
+                }
+                e.map(|e| e.map_err(anyhow::Error::from))
+            }
+            Self::Live(l, status) => {
+                let e = l.next();
+                if let Some(p) = status.as_mut().filter(|p| p.due()) {
+                    let s = l.stats();
+                    p.publish(&IngestStatus {
+                        lost: s.lost,
+                        queue_dropped: s.queue_dropped,
+                        malformed: s.malformed,
+                    });
+                }
+                e.map(|e| e.context("live ingest: socket"))
+            }
         }
     }
 }

@@ -16,6 +16,8 @@ const ROWS: usize = 0;
 
 pub struct SmootherStage {
     smoother: Option<Smoother>,
+    /// Draw a bar over the end-of-run pass (`crate::operator`).
+    progress: bool,
     rows: Vec<RowWire>,
     last_header: Header,
 }
@@ -40,6 +42,7 @@ impl SmootherStage {
         };
         Ok(Self {
             smoother,
+            progress: ctx.config.operator.progress,
             rows: Vec::new(),
             last_header: Header::default(),
         })
@@ -110,7 +113,13 @@ impl StageLogic for SmootherStage {
 
     fn on_end(&mut self, out: &mut Outputs<'_>) -> Result<()> {
         if let Some(s) = &mut self.smoother {
-            s.finish(&mut smoothed_sink(&mut self.rows))?;
+            let mut sink = smoothed_sink(&mut self.rows);
+            if self.progress {
+                let bar = crate::operator::SmoothingBar::new();
+                s.finish_with_progress(&mut sink, &mut |p| bar.update(p))?;
+            } else {
+                s.finish(&mut sink)?;
+            }
         }
         self.flush(self.last_header, out)
     }

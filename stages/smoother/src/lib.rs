@@ -112,6 +112,47 @@ pub fn smoothed_row(rec: &EpochRecord, s: &Smoothed) -> TrajectoryRow {
     trajectory_row(&remove_error(&rec.nav, &s.delta), rec.distance_m, &s.cov)
 }
 
+/// Where the end-of-run pass of `full` / `agm-segment` is ([`Smoother::finish_with_progress`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Progress {
+    pub phase: Phase,
+    /// Steps done of `total`: the backward RTS steps, then the rows read back in time
+    /// order and published, so `total` = 2 × the records of the stretch.
+    pub done: u64,
+    pub total: u64,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Phase {
+    Backward,
+    Publish,
+    Done,
+}
+
+impl Progress {
+    /// Reports every `STEP` steps and at each phase change, so a caller's progress bar
+    /// costs nothing next to an RTS step.
+    fn reporter(records: u64, sink: &mut dyn FnMut(Progress)) -> impl FnMut(Phase) + '_ {
+        const STEP: u64 = 256;
+        let total = 2 * records;
+        let mut done = 0;
+        let mut last = None;
+        move |phase| {
+            if phase != Phase::Done {
+                done += 1;
+            }
+            if phase == Phase::Done || done % STEP == 0 || last != Some(phase) {
+                last = Some(phase);
+                sink(Progress {
+                    phase,
+                    done: if phase == Phase::Done { total } else { done },
+                    total,
+                });
+            }
+        }
+    }
+}
+
 /// The RTS smoother stage.
 #[derive(Debug)]
 pub struct Smoother {
@@ -206,13 +247,23 @@ impl Smoother {
     /// record: in `agm-segment` mode, re-smooth back to the previous reference and publish.
     pub fn mark_reference(&mut self, out: &mut dyn FnMut(TrajectoryRow)) -> Result<(), SmootherError> {
         if self.cfg.mode == SmootherMode::AgmSegment {
-            self.smooth_spill(out)?;
+            self.smooth_spill(out, &mut |_| {})?;
         }
         Ok(())
     }
 
     /// End of the run: publishes everything not yet published.
     pub fn finish(&mut self, out: &mut dyn FnMut(TrajectoryRow)) -> Result<(), SmootherError> {
+        self.finish_with_progress(out, &mut |_| {})
+    }
+
+    /// [`Smoother::finish`], reporting how far the end-of-run pass is (for a progress
+    /// bar). The rows are those of `finish`; `progress` only observes.
+    pub fn finish_with_progress(
+        &mut self,
+        out: &mut dyn FnMut(TrajectoryRow),
+        progress: &mut dyn FnMut(Progress),
+    ) -> Result<(), SmootherError> {
         match self.cfg.mode {
             SmootherMode::FixedLag => {
                 self.gains.clear();
@@ -223,7 +274,7 @@ impl Smoother {
                 }
                 Ok(())
             }
-            _ => self.smooth_spill(out),
+            _ => self.smooth_spill(out, progress),
         }
     }
 
@@ -255,7 +306,11 @@ impl Smoother {
 
     /// Backward over every spilled record (newest terminal), rows spilled in reverse and
     /// read back in time order; both files are then emptied.
-    fn smooth_spill(&mut self, out: &mut dyn FnMut(TrajectoryRow)) -> Result<(), SmootherError> {
+    fn smooth_spill(
+        &mut self,
+        out: &mut dyn FnMut(TrajectoryRow),
+        progress: &mut dyn FnMut(Progress),
+    ) -> Result<(), SmootherError> {
         let block = self.cfg.read_block_records;
         let (Some(records), Some(rows)) = (self.records.as_mut(), self.rows.as_mut()) else {
             return Ok(());
@@ -263,6 +318,7 @@ impl Smoother {
         if records.is_empty() {
             return Ok(());
         }
+        let mut report = Progress::reporter(records.len(), progress);
         {
             let mut rd = records.reverse(0, block)?;
             let decode = |b: &[u8]| {
@@ -275,11 +331,13 @@ impl Smoother {
             };
             let mut s = Smoothed::terminal(&next);
             rows.push(&encode_row(&smoothed_row(&next, &s)))?;
+            report(Phase::Backward);
             while let Some(b) = rd.next_record()? {
                 let rec = decode(b)?;
                 s = rts_step(&rec, &next, &s);
                 rows.push(&encode_row(&smoothed_row(&rec, &s)))?;
                 next = rec;
+                report(Phase::Backward);
             }
         }
         {
@@ -287,8 +345,10 @@ impl Smoother {
             while let Some(b) = rd.next_record()? {
                 out(decode_row(b));
                 self.published += 1;
+                report(Phase::Publish);
             }
         }
+        report(Phase::Done);
         rows.clear()?;
         records.clear()?;
         Ok(())

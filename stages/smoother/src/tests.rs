@@ -411,3 +411,46 @@ fn the_clone_hold_lets_the_smoother_fix_a_segment_heading_the_chapter_hold_freez
     assert!(chapter_sm > 0.9 * chapter_fwd, "{chapter_sm}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+#[test]
+fn finish_with_progress_reports_both_passes_to_the_total_and_publishes_the_same_rows() {
+    // 600 records: more than two reporting steps of 256 in each pass.
+    let run = linear_run(600, 9);
+    let cfg = || SmootherConfig {
+        mode: SmootherMode::Full,
+        spill_dir: Some(tempfile_dir()),
+        ..Default::default()
+    };
+    let mut plain = Smoother::new(cfg()).unwrap();
+    let want = collect(&mut plain, &run.records, None);
+    let mut sm = Smoother::new(cfg()).unwrap();
+    for r in &run.records {
+        sm.push(r.clone(), &mut |_| {
+            panic!("full mode publishes nothing before finish")
+        })
+        .unwrap();
+    }
+    let (mut rows, mut seen) = (Vec::new(), Vec::new());
+    sm.finish_with_progress(&mut |row| rows.push(row), &mut |p| seen.push(p))
+        .unwrap();
+    assert_eq!(rows, want, "progress must not change the output");
+    assert!(seen.iter().all(|p| p.total == 1200));
+    assert!(seen.windows(2).all(|w| w[0].done < w[1].done), "{seen:?}");
+    let phases: Vec<Phase> = seen.iter().map(|p| p.phase).collect();
+    let first_publish = phases.iter().position(|p| *p == Phase::Publish).unwrap();
+    assert!(phases[..first_publish].iter().all(|p| *p == Phase::Backward));
+    assert_eq!(
+        seen[first_publish].done, 601,
+        "the backward pass is one step per record"
+    );
+    assert_eq!(
+        seen.last(),
+        Some(&Progress {
+            phase: Phase::Done,
+            done: 1200,
+            total: 1200
+        })
+    );
+    // Reports are throttled: two phase starts, one per 256 steps, the end.
+    assert_eq!(seen.len(), 2 + 1200 / 256 + 1);
+}

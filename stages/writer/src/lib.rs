@@ -4,7 +4,8 @@
 //! and the detected junctions as they arrive; at the end positions the inspection
 //! findings on the best track and writes `features.csv` and `centreline.geojson`, the pipe
 //! tally `tally.csv` (module `tally`) and the recording `run.mcap` (module `recording`). Every
-//! file but `run.mcap` is written under a temporary name and renamed when complete.
+//! file but `run.mcap` is written under a temporary name and renamed when complete. The
+//! tunables of all of it are one [`WriterConfig`] (pignav.toml `[writer]`).
 
 mod features;
 mod geojson;
@@ -21,8 +22,65 @@ pub use tally::{
 };
 
 use pignav_core::runfolder::{names, CsvRecord, CsvWriter, JunctionRow, TrajectoryRow};
+use serde::{Deserialize, Serialize};
 use std::io;
 use std::path::{Path, PathBuf};
+
+/// Writer settings (pignav.toml `[writer]`, with sub-tables `[writer.tally]` and
+/// `[writer.mcap]`). The defaults are what the engine writes without a pignav.toml.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct WriterConfig {
+    /// `centreline.geojson` keeps one vertex per this much log distance (m). Default 1 m
+    /// (a 12 m joint gets 12 vertices; 10 km of line ≈ 0.5 MB of GeoJSON).
+    pub centreline_spacing_m: f64,
+    pub tally: TallyConfig,
+    pub mcap: McapConfig,
+}
+
+impl Default for WriterConfig {
+    fn default() -> Self {
+        Self {
+            centreline_spacing_m: 1.0,
+            tally: TallyConfig::default(),
+            mcap: McapConfig::default(),
+        }
+    }
+}
+
+impl WriterConfig {
+    /// The first out-of-range value as `(field, message)`, field relative to `[writer]`.
+    pub fn check(&self) -> Result<(), (&'static str, String)> {
+        let positive = |field: &'static str, v: f64| {
+            if v > 0.0 && v.is_finite() {
+                Ok(())
+            } else {
+                Err((field, format!("must be a positive number, got {v}")))
+            }
+        };
+        positive("centreline_spacing_m", self.centreline_spacing_m)?;
+        positive("tally.bend_threshold_per_km", self.tally.bend_threshold_per_km)?;
+        positive(
+            "tally.weld_max_angle_change_deg",
+            self.tally.weld_max_angle_change_deg,
+        )?;
+        positive("tally.weld_max_span_m", self.tally.weld_max_span_m)?;
+        positive("mcap.flush_every_s", self.mcap.flush_every_s)?;
+        if !["zstd", "lz4", "none"].contains(&self.mcap.compression.as_str()) {
+            return Err((
+                "mcap.compression",
+                format!("'{}': expected zstd, lz4 or none", self.mcap.compression),
+            ));
+        }
+        if self.mcap.chunk_size_bytes < 1024 {
+            return Err((
+                "mcap.chunk_size_bytes",
+                format!("must be at least 1024, got {}", self.mcap.chunk_size_bytes),
+            ));
+        }
+        Ok(())
+    }
+}
 
 /// Streams result rows into the files of a result folder.
 #[derive(Debug)]
@@ -134,5 +192,31 @@ pub fn best_track(dir: &Path) -> PathBuf {
         s
     } else {
         dir.join(names::TRAJECTORY)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn writer_config_check_names_the_first_bad_field() {
+        assert_eq!(WriterConfig::default().check(), Ok(()));
+        let mut c = WriterConfig::default();
+        c.tally.bend_threshold_per_km = 0.0;
+        assert_eq!(c.check().unwrap_err().0, "tally.bend_threshold_per_km");
+        let mut c = WriterConfig {
+            centreline_spacing_m: f64::NAN,
+            ..Default::default()
+        };
+        assert_eq!(c.check().unwrap_err().0, "centreline_spacing_m");
+        c.centreline_spacing_m = 2.0;
+        c.mcap.compression = "gzip".into();
+        let (field, msg) = c.check().unwrap_err();
+        assert_eq!(field, "mcap.compression");
+        assert!(msg.contains("'gzip'"), "{msg}");
+        c.mcap.compression = "lz4".into();
+        c.mcap.chunk_size_bytes = 10;
+        assert_eq!(c.check().unwrap_err().0, "mcap.chunk_size_bytes");
     }
 }

@@ -96,6 +96,9 @@ pub enum McapError {
     Io { path: PathBuf, message: String },
     #[error("mcap config: {0}")]
     Config(String),
+    /// The live WebSocket server could not start (`serve_live`).
+    #[error("live server on {addr}: {message}")]
+    Live { addr: String, message: String },
 }
 
 /// Filter bias estimate at `t` (`/filter/biases`).
@@ -436,7 +439,10 @@ impl McapRecorder {
             .bind(host, port)
             .context(&self.ctx)
             .start_blocking()
-            .map_err(|e| McapError::Config(format!("live server on {host}:{port}: {e}")))?;
+            .map_err(|e| McapError::Live {
+                addr: format!("{host}:{port}"),
+                message: e.to_string(),
+            })?;
         let bound = server.port();
         self.live = Some(server);
         Ok(bound)
