@@ -5,10 +5,18 @@
 //! The test is the N-run Monte Carlo NEES of Bar-Shalom, Li & Kirubarajan (2001) §5.4.2:
 //! at each epoch the position NEES averaged over N noise seeds, times N, is χ²(3N) for a
 //! consistent filter, so it must lie inside the two-sided 95 % bounds on ≥ 90 % of the
-//! epochs. A single run's NEES is no such test here: between two AGMs the error is a few
-//! random numbers (the AGM noise, the heading and scale errors) carried for minutes, so a
-//! consistent filter's single-run NEES sits below its 2.5 % bound for whole stretches on
-//! some seeds (seed 9: 200 s of 640). Single-run figures are printed, not asserted.
+//! epochs. Asserted on seeds 1–3; the ignored long variant adds 4–6 and 7–9
+//! (`cargo test -p pignav-filter --test consistency -- --include-ignored`).
+//!
+//! A single run's share of epochs inside the bounds is not asserted at 90 %: between two
+//! AGMs the position error is a few random numbers held for minutes (the AGM's survey
+//! noise, the scale and heading errors left after it), so a consistent filter's single-run
+//! NEES sits below its 2.5 % bound for a whole stretch when those draws are small (seed 9:
+//! NEES 0.06 right after AGM 1, errors 0.1σ, 0.2σ, 0.1σ; 74 % of epochs inside over the
+//! run; seed 1: 78 %). What a single run must show is no overconfidence: each seed's
+//! epochs above the upper bound are asserted ≤ 5 % (the 2.5 % a consistent filter gives,
+//! with margin). docs/ACCURACY.md has the per-state diagnosis
+//! (`cargo run -p pignav-filter --example nees_diagnosis`).
 
 use pignav_core::attitude::{dcm_from_euler, wrap_pi};
 use pignav_core::runfolder::{read_all, JunctionTruth, RunFolder, TruthRow};
@@ -104,26 +112,72 @@ fn monte_carlo_inside(runs: &[&NeesSeries]) -> (f64, f64) {
     (inside, above)
 }
 
+/// Share of a single run's epochs above the upper 95 % bound of χ²(3).
+fn single_run_above(run: &NeesSeries) -> f64 {
+    let hi = chi2_quantile(0.975, 3);
+    run.values().filter(|&&v| v > hi).count() as f64 / run.len() as f64
+}
+
+/// Asserts the 3-run Monte Carlo NEES of each triple of `seeds` and that no single run
+/// of the clone model is overconfident.
+fn assert_clone_consistent(seeds: std::ops::RangeInclusive<u64>) {
+    let clone: Vec<NeesSeries> = seeds
+        .clone()
+        .map(|s| position_nees(s, &[JunctionModel::Clone]).remove(0))
+        .collect();
+    for (triple, first) in clone.chunks(3).zip(seeds.clone().step_by(3)) {
+        let (inside, above) = monte_carlo_inside(&triple.iter().collect::<Vec<_>>());
+        eprintln!(
+            "seeds {first}-{}: 3-run position NEES inside 95 % bounds {:.1} % ({:.1} % above)",
+            first + 2,
+            100.0 * inside,
+            100.0 * above
+        );
+        assert!(
+            inside >= 0.9,
+            "clone, seeds {first}-{}: {:.1} % inside",
+            first + 2,
+            100.0 * inside
+        );
+    }
+    for (seed, run) in seeds.zip(&clone) {
+        let above = single_run_above(run);
+        assert!(
+            above <= 0.05,
+            "clone, seed {seed}: {:.1} % of epochs above the bound",
+            100.0 * above
+        );
+    }
+}
+
 #[test]
 fn clone_model_is_consistent_over_three_seeds_and_the_chapter_model_is_overconfident() {
-    let models = [JunctionModel::Clone, JunctionModel::Chapter];
-    let per_seed: Vec<Vec<NeesSeries>> = (1..=3).map(|s| position_nees(s, &models)).collect();
-    let of = |m: usize| per_seed.iter().map(|r| &r[m]).collect::<Vec<_>>();
-    let (clone_in, clone_above) = monte_carlo_inside(&of(0));
-    let (chapter_in, chapter_above) = monte_carlo_inside(&of(1));
+    assert_clone_consistent(1..=3);
+    // The chapter's hold treats the segment-start heading as exact: its covariance claims
+    // far less error than there is (the reason the clone model exists), on every seed.
+    let chapter: Vec<NeesSeries> = (1..=3)
+        .map(|s| position_nees(s, &[JunctionModel::Chapter]).remove(0))
+        .collect();
+    let (chapter_in, chapter_above) = monte_carlo_inside(&chapter.iter().collect::<Vec<_>>());
     eprintln!(
-        "3-run position NEES inside 95 % bounds: clone {:.1} % ({:.1} % above), chapter {:.1} % ({:.1} % above)",
-        100.0 * clone_in,
-        100.0 * clone_above,
+        "chapter, seeds 1-3: {:.1} % inside ({:.1} % above)",
         100.0 * chapter_in,
         100.0 * chapter_above
     );
-    assert!(clone_in >= 0.9, "clone: {:.1} % inside", 100.0 * clone_in);
-    // The chapter's hold treats the segment-start heading as exact: its covariance claims
-    // far less error than there is (the reason the clone model exists).
     assert!(
         chapter_above > 0.5,
         "chapter: {:.1} % above",
         100.0 * chapter_above
     );
+    for (seed, run) in (1..).zip(&chapter) {
+        let above = single_run_above(run);
+        assert!(above > 0.5, "chapter, seed {seed}: {:.1} % above", 100.0 * above);
+    }
+}
+
+/// Seeds 4–9 (two more triples); ~2 × the fast test's CPU time, so not in the default run.
+#[test]
+#[ignore]
+fn clone_model_is_consistent_over_seeds_four_to_nine() {
+    assert_clone_consistent(4..=9);
 }
