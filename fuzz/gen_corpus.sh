@@ -1,11 +1,13 @@
 #!/usr/bin/env bash
 # Writes the seed corpora under fuzz/corpus/<target>/: small valid files of every kind
-# (FORMATS.md) and malformed variants of each. Deterministic; re-run after a format change.
+# (FORMATS.md; stages/ingest/src/udp.rs for the frames) and malformed variants of each.
+# Deterministic; re-run after a format change.
 set -euo pipefail
 cd "$(dirname "$0")"
 C=corpus
-rm -rf "$C"
-mkdir -p "$C"/{run_toml,imu_csv,odometer_csv,csv_records}
+# Only the named seeds: the minimised fuzzer corpus (40-hex names, see README.md) stays.
+mkdir -p "$C"/{run_toml,imu_csv,odometer_csv,csv_records,udp_frame}
+find "$C" -type f -regextype posix-extended ! -regex '.*/[0-9a-f]{40}' -delete
 
 seed() { # seed TARGET NAME CONTENT (printf format, no arguments)
     # shellcheck disable=SC2059
@@ -160,4 +162,6 @@ seed $T j_bad_joint.csv 'jjoint,distance,length,lat,lon,h,heading,pitch,curv_h,c
 seed $T j_header_only.csv 'jjoint,distance,length,lat,lon,h,heading,pitch,curv_h,curv_v,bend,strain_pct\n'
 seed $T a_bad_empty.csv 'a'
 
-for d in "$C"/*/; do echo "$(basename "$d"): $(find "$d" -type f | wc -l) seeds"; done
+# ---- live-ingest UDP frames (binary): written by Python's struct -----------------------
+python3 gen_udp_corpus.py
+for d in "$C"/*/; do echo "$(basename "$d"): $(find "$d" -type f -regextype posix-extended ! -regex '.*/[0-9a-f]{40}' | wc -l) seeds"; done

@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Fuzzes one target for SECONDS on one core: fuzz/run.sh TARGET SECONDS [libFuzzer args...]
-# Targets: run_toml imu_csv odometer_csv csv_records. New corpus entries go to
+# Targets: run_toml imu_csv odometer_csv csv_records udp_frame. New corpus entries go to
 # $FUZZ_WORK/TARGET (default corpus-work/, git-ignored; the committed seeds in
 # corpus/TARGET are only read),
 # crashes to artifacts/TARGET/, the log to logs/TARGET.log.

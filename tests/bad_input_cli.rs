@@ -104,8 +104,9 @@ fn edit_toml(run: &Path, from: &str, to: &str) -> usize {
 }
 
 /// Recovery counters of the stages (the loss counters are checked by the engine tests).
-const RECOVERIES: [(&str, &str); 6] = [
+const RECOVERIES: [(&str, &str); 7] = [
     ("ingest", "imu_gaps"),
+    ("ingest", "imu_saturated"),
     ("mechanization", "increments_rejected_implausible"),
     ("mechanization", "increments_rejected_non_finite"),
     ("filter", "position_updates_rejected"),
@@ -162,9 +163,9 @@ fn row_with_a_missing_field() {
         l[700] = l[700].rsplit_once(',').unwrap().0.to_string();
         write(r, "odometer.csv", &l);
     });
-    // names file and line, and the count, not which field is missing
+    // names file, line and the first missing field
     c.fails_with(&format!(
-        "error: stage 'ingest': {}:701: 3 fields, the header has 4",
+        "error: stage 'ingest': {}:701: field 'd3': missing (row has 3 of 4 fields)",
         c.p("odometer.csv")
     ));
 }
@@ -223,7 +224,7 @@ fn file_truncated_mid_row() {
         write(r, "imu.csv", &l);
     });
     c.fails_with(&format!(
-        "error: stage 'ingest': {}:3001: 2 fields, the header has 7",
+        "error: stage 'ingest': {}:3001: field 'gy': missing (row has 2 of 7 fields)",
         c.p("imu.csv")
     ));
 }
@@ -311,20 +312,36 @@ fn dropped_imu_samples_are_bridged_logged_and_counted() {
     c.logs("stage ingest: recovered from bad input: imu_gaps = 1");
 }
 
+// Saturated samples are skipped by ingest (logged, and counted as `imu_saturated`) and the
+// next increment bridges them, so the mechanization never sees an implausible increment.
+
 #[test]
-fn saturated_gyro_samples_are_rejected_as_implausible_and_counted() {
-    // 500 rad/s on 10 samples in motion, beyond the mechanization's max_rate (100 rad/s);
-    // each sample enters two increments of the rates form: 11 increments skipped
+fn saturated_gyro_samples_are_skipped_by_ingest_and_logged() {
+    // 500 rad/s on 10 samples in motion, beyond the 100 rad/s limit of a sample
     let c = Case::new(|r| {
         for line in 5001..=5010 {
             set_field(r, "imu.csv", line, 3, "500");
         }
     });
-    assert_recoveries(
-        &c.succeeds(),
-        &[("mechanization", "increments_rejected_implausible", 11)],
-    );
-    c.logs("stage mechanization: recovered from bad input: increments_rejected_implausible = 11");
+    assert_recoveries(&c.succeeds(), &[("ingest", "imu_saturated", 10)]);
+    for line in [5001, 5010] {
+        c.logs(&format!(
+            "{}:{line}: field 'gz': saturated sample: |ω| = 500.0 rad/s > 100 rad/s, skipped",
+            c.p("imu.csv")
+        ));
+    }
+}
+
+#[test]
+fn one_saturated_accelerometer_sample_is_skipped_by_ingest_and_logged() {
+    // 3000 m/s² on one sample: the two trapezoid increments around it average ≈ 1500 m/s²,
+    // under the mechanization's 2000 m/s² limit on an increment, so only ingest sees it
+    let c = Case::new(|r| set_field(r, "imu.csv", 5001, 6, "3000"));
+    assert_recoveries(&c.succeeds(), &[("ingest", "imu_saturated", 1)]);
+    c.logs(&format!(
+        "{}:5001: field 'az': saturated sample: |f| = 3000.0 m/s² > 2000 m/s², skipped",
+        c.p("imu.csv")
+    ));
 }
 
 #[test]

@@ -136,7 +136,11 @@ impl StageLogic for IngestStage {
     }
 
     fn counters(&self) -> Vec<(String, u64)> {
-        let mut c = vec![("imu_gaps".into(), self.replay.stats().imu_gaps)];
+        let stats = self.replay.stats();
+        let mut c = vec![
+            ("imu_gaps".into(), stats.imu_gaps),
+            ("imu_saturated".into(), stats.imu_saturated),
+        ];
         c.extend(self.replay.live_counters());
         c
     }

@@ -140,12 +140,48 @@ fn nan_and_infinities_are_not_finite_numbers() {
 #[test]
 fn wrong_field_count_names_the_line() {
     let (p, e) = imu_error(&format!("{RATES}0,{REST}\n0.01,0,0,0,0,-9.8\n"));
-    assert_eq!(e, format!("{}:3: 6 fields, the header has 7", p.display()));
+    assert_eq!(
+        e,
+        format!("{}:3: field 'az': missing (row has 6 of 7 fields)", p.display())
+    );
     let (p, e) = imu_error(&format!("{RATES}0,{REST},\n"));
     assert_eq!(e, format!("{}:2: 8 fields, the header has 7", p.display()));
     // A decimal comma splits a number into two fields.
     let (p, e) = odometer_error("t,d1,d2\n0,0,0\n0.1,0,1,0,1\n");
     assert_eq!(e, format!("{}:3: 5 fields, the header has 3", p.display()));
+}
+
+#[test]
+fn a_short_row_names_its_first_missing_field() {
+    // Line 17: 15 good rows after the header, then a row cut after 'ax'.
+    let good: String = (0..15).map(|i| format!("{},{REST}\n", i as f64 * 0.01)).collect();
+    let (p, e) = imu_error(&format!("{RATES}{good}0.15,0,0,0,0\n"));
+    assert_eq!(
+        e,
+        format!("{}:17: field 'ay': missing (row has 5 of 7 fields)", p.display())
+    );
+    // One field only: the first column after it.
+    let (p, e) = imu_error(&format!("{RATES}0,{REST}\n0.01\n"));
+    assert_eq!(
+        e,
+        format!("{}:3: field 'gx': missing (row has 1 of 7 fields)", p.display())
+    );
+    // Increments form: its own column names.
+    let (p, e) = imu_error("t,dthx,dthy,dthz,dvx,dvy,dvz\n0,0,0,0,0,0,0\n0.01,0,0,0,0,0\n");
+    assert_eq!(
+        e,
+        format!("{}:3: field 'dvz': missing (row has 6 of 7 fields)", p.display())
+    );
+    let (p, e) = odometer_error("t,d1,d2,d3\n0,0,0,0\n0.1,0.1\n");
+    assert_eq!(
+        e,
+        format!("{}:3: field 'd2': missing (row has 2 of 4 fields)", p.display())
+    );
+    let (p, e) = read_error::<AgmRecord>("agm.csv", "t,id,lat,lon,h\n10,A1,45\n");
+    assert_eq!(
+        e,
+        format!("{}:2: field 'lon': missing (row has 3 of 5 fields)", p.display())
+    );
 }
 
 // ---- headers ----
@@ -450,9 +486,15 @@ fn a_complete_last_line_without_newline_is_read() {
 #[test]
 fn a_half_written_last_row_is_an_error() {
     let (p, e) = imu_error(&format!("{RATES}0,{REST}\n0.01,{REST}\n0.02,0.001,0.0"));
-    assert_eq!(e, format!("{}:4: 3 fields, the header has 7", p.display()));
+    assert_eq!(
+        e,
+        format!("{}:4: field 'gz': missing (row has 3 of 7 fields)", p.display())
+    );
     let (p, e) = odometer_error("t,d1,d2\n0,0,0\n0.1,0.1");
-    assert_eq!(e, format!("{}:3: 2 fields, the header has 3", p.display()));
+    assert_eq!(
+        e,
+        format!("{}:3: field 'd2': missing (row has 2 of 3 fields)", p.display())
+    );
     // Cut right after a separator: the last field is empty.
     let (p, e) = imu_error(&format!("{RATES}0,{REST}\n0.01,0,0,0,0,0,"));
     assert_eq!(e, format!("{}:3: field 'az': empty", p.display()));

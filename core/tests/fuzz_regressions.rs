@@ -1,5 +1,6 @@
 //! Findings of the fuzz targets (`fuzz/`), reproduced through the normal reader API.
-//! Each committed input under `fuzz/artifacts-regressions/<target>/` is also replayed.
+//! Each committed input under `fuzz/artifacts-regressions/<target>/` of a file target is
+//! also replayed (the `udp_frame` ones by `stages/ingest/tests/fuzz_regressions.rs`).
 //!
 //! Finding 1 (all CSV readers): a bare `\r` inside a line is neither a line end nor
 //! trimmed, and the error that quotes the bad field or header carries it verbatim, so the
@@ -127,6 +128,10 @@ fn every_committed_fuzz_input_gives_a_one_line_error() {
     for target in std::fs::read_dir(&root).unwrap() {
         let target = target.unwrap();
         let name = target.file_name().into_string().unwrap();
+        if name == "udp_frame" {
+            // Live-ingest frames: replayed by stages/ingest/tests/fuzz_regressions.rs.
+            continue;
+        }
         for input in std::fs::read_dir(target.path()).unwrap() {
             let input = input.unwrap().path();
             let e = replay(&name, &std::fs::read(&input).unwrap(), tmp.path())

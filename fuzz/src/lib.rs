@@ -96,3 +96,37 @@ pub fn drain<T>(rows: impl Iterator<Item = Result<T, InputError>>, path: &Path) 
     }
     (good, failed)
 }
+
+/// Helpers of the `udp_frame` target (live-ingest datagrams).
+pub mod udp {
+    use pignav_ingest::udp::MAGIC;
+    use pignav_ingest::SensorEvent;
+
+    /// The input cut before every `PGNV`: the first piece (possibly empty, then skipped)
+    /// is whatever precedes the first magic, each later piece starts with it. A frame
+    /// whose payload holds `PGNV` is cut too, which the merge must take as two bad datagrams.
+    pub fn datagrams(data: &[u8]) -> Vec<&[u8]> {
+        let mut starts: Vec<usize> = (0..data.len().saturating_sub(3))
+            .filter(|&i| data[i..i + 4] == MAGIC)
+            .collect();
+        if starts.first() != Some(&0) {
+            starts.insert(0, 0);
+        }
+        starts.push(data.len());
+        starts
+            .windows(2)
+            .map(|w| &data[w[0]..w[1]])
+            .filter(|d| !d.is_empty())
+            .collect()
+    }
+
+    /// The merge order of `LiveMerge` / `RunReplay`: time, then imu < odometer < agm.
+    pub fn event_key(e: &SensorEvent) -> (f64, u8) {
+        let rank = match e {
+            SensorEvent::Imu(_) => 0,
+            SensorEvent::Odometer(_) => 1,
+            SensorEvent::Agm(_) => 2,
+        };
+        (e.t_s(), rank)
+    }
+}

@@ -1,11 +1,13 @@
 //! The committed seeds are what their names say: every `bad_` seed is refused (with the
-//! error contract), every other seed is read in full without an error.
+//! error contract), every other seed is read in full without an error. The minimised
+//! fuzzer corpus next to them (40-hex names, README.md) is any bytes and is not checked.
 
 use pignav_core::runfolder::{
     read_all, AgmRecord, CsvRecord, FeatureOut, FeatureRecord, FeatureTruth, ImuReader, JunctionRow,
     JunctionTruth, Landmark, OdometerReader, RunConfig, TallyRow, TrajectoryRow, TruthRow,
 };
 use pignav_core::InputError;
+use pignav_ingest::udp::{encode_frame, parse_frame};
 use std::path::{Path, PathBuf};
 
 fn seeds(target: &str) -> Vec<PathBuf> {
@@ -13,10 +15,17 @@ fn seeds(target: &str) -> Vec<PathBuf> {
     let mut v: Vec<PathBuf> = std::fs::read_dir(&dir)
         .unwrap()
         .map(|e| e.unwrap().path())
+        .filter(|p| !is_minimised(p))
         .collect();
     v.sort();
     assert!(v.len() >= 10, "{}: only {} seeds", dir.display(), v.len());
     v
+}
+
+/// A file of the minimised corpus: libFuzzer names inputs by their SHA-1.
+fn is_minimised(p: &Path) -> bool {
+    let name = p.file_name().unwrap().to_str().unwrap();
+    name.len() == 40 && name.bytes().all(|b| b.is_ascii_hexdigit())
 }
 
 fn is_bad(p: &Path) -> bool {
@@ -103,4 +112,28 @@ fn record_seeds_are_what_they_say() {
         check(&body, err);
     }
     assert_eq!(kinds.len(), 10, "a record type has no seed: {kinds:?}");
+}
+
+#[test]
+fn udp_seeds_are_what_they_say() {
+    let (mut good, mut bad, mut sequences) = (0, 0, 0);
+    for p in seeds("udp_frame") {
+        let bytes = std::fs::read(&p).unwrap();
+        let name = p.file_name().unwrap().to_str().unwrap();
+        match parse_frame(&bytes) {
+            _ if name.starts_with("seq_") => {
+                // Several datagrams: each piece from a PGNV to the next is one.
+                let pieces = pignav_fuzz::udp::datagrams(&bytes);
+                assert!(pieces.len() >= 5, "{name}: {} datagrams", pieces.len());
+                sequences += 1;
+            }
+            Ok(f) if !is_bad(&p) => {
+                assert_eq!(encode_frame(&f).unwrap(), bytes, "{name}: not canonical");
+                good += 1;
+            }
+            Err(_) if is_bad(&p) => bad += 1,
+            other => panic!("{name}: {other:?}"),
+        }
+    }
+    assert_eq!((good, bad, sequences), (8, 16, 2));
 }

@@ -65,6 +65,11 @@ impl CsvRowReader {
         &self.path
     }
 
+    /// The 1-based line of the row last read (0 before the header).
+    pub fn line(&self) -> u64 {
+        self.line_no
+    }
+
     pub fn header(&self) -> &[String] {
         &self.header
     }
@@ -120,8 +125,30 @@ impl CsvRowReader {
         }
     }
 
+    /// A row of `n` fields under this header: too few names the first missing column
+    /// (a truncated row is the common case), too many only the counts.
+    fn field_count_error(&self, n: usize) -> Option<InputError> {
+        let want = self.header.len();
+        let line = Some(self.line_no);
+        match n.cmp(&want) {
+            std::cmp::Ordering::Equal => None,
+            std::cmp::Ordering::Less => Some(InputError::new(
+                &self.path,
+                line,
+                Some(&self.header[n]),
+                format!("missing (row has {n} of {want} fields)"),
+            )),
+            std::cmp::Ordering::Greater => Some(InputError::new(
+                &self.path,
+                line,
+                None,
+                format!("{n} fields, the header has {want}"),
+            )),
+        }
+    }
+
     /// The next data row, `None` at end of file. A row with the wrong number of fields is
-    /// an error naming the line.
+    /// an error naming the line (and the first missing field).
     pub fn next_row(&mut self) -> Option<Result<Row<'_>, InputError>> {
         match self.advance() {
             Ok(false) => None,
@@ -133,13 +160,8 @@ impl CsvRowReader {
                     .split(',')
                     .map(str::trim)
                     .collect();
-                if fields.len() != self.header.len() {
-                    return Some(Err(InputError::new(
-                        &self.path,
-                        Some(self.line_no),
-                        None,
-                        format!("{} fields, the header has {}", fields.len(), self.header.len()),
-                    )));
+                if let Some(e) = self.field_count_error(fields.len()) {
+                    return Some(Err(e));
                 }
                 Some(Ok(Row {
                     path: &self.path,

@@ -156,6 +156,11 @@ impl ImuReader {
         self.rows_read
     }
 
+    /// The file and 1-based line of the row last returned, for messages about its values.
+    pub fn path_and_line(&self) -> (&Path, u64) {
+        (self.rows.path(), self.rows.line())
+    }
+
     fn track_interval(&mut self, line: u64, t_before: f64, t: f64) {
         match self.nominal_dt_s {
             Some(nominal) => self.record_gap_if_long(line, t_before, t, nominal),

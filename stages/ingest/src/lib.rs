@@ -7,14 +7,82 @@
 //!
 //! Live acquisition: [`udp`] is the binary frame layout the hardware sends over UDP, and
 //! [`live::LiveReplay`] turns a bound socket's frames into the same event stream.
+//!
+//! Saturated samples: a rates-form sample (`imu.csv` or a live frame) whose rate or
+//! specific force is beyond [`SampleLimits`] is skipped, logged and counted, and the next
+//! increment spans from the last good sample (as across a gap). The mechanization's range
+//! check sees only increments: a trapezoid increment averages a saturated sample with its
+//! neighbour, so a sample up to twice the limit would pass it. Increments-form rows are
+//! the increments themselves and are left to that check.
 
 pub mod live;
 pub mod udp;
 
 use pignav_core::imu::{ImuIncrement, IncrementBuilder};
-use pignav_core::runfolder::{AgmRecord, ImuGap, ImuReader, OdometerReader, OdometerRecord, RunFolder};
+use pignav_core::runfolder::{
+    AgmRecord, ImuForm, ImuGap, ImuReader, ImuRecord, OdometerReader, OdometerRecord, RunFolder,
+};
 use pignav_core::InputError;
+use serde::{Deserialize, Serialize};
 use std::collections::VecDeque;
+
+/// Saturated samples logged one by one; later ones are counted only.
+const SATURATED_LOGGED: u64 = 16;
+
+/// Plausibility limits of one rates-form IMU sample (norms of the 3-vectors). The
+/// defaults equal the mechanization's limits on an increment's mean (`[mechanization]`
+/// `max_rate_rad_s`, `max_specific_force_mps2`), so a sample is refused exactly when an
+/// increment made of it alone would be.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SampleLimits {
+    /// |ω| above this (rad/s) is saturated. Default 100 rad/s.
+    pub max_rate_rad_s: f64,
+    /// |f| above this (m/s²) is saturated. Default 2000 m/s² (≈ 200 g).
+    pub max_specific_force_mps2: f64,
+}
+
+impl Default for SampleLimits {
+    fn default() -> Self {
+        Self {
+            max_rate_rad_s: 100.0,
+            max_specific_force_mps2: 2000.0,
+        }
+    }
+}
+
+impl SampleLimits {
+    /// Why a rates-form sample is saturated: the column of its largest component (the
+    /// accelerometer first) and the message; None when it is within the limits. A
+    /// non-finite value never gets here (the readers refuse it).
+    pub fn saturation(&self, rec: &ImuRecord) -> Option<(&'static str, String)> {
+        let norm = |v: [f64; 3]| v.iter().map(|x| x * x).sum::<f64>().sqrt();
+        let largest = |v: [f64; 3], names: [&'static str; 3]| {
+            let i = (0..3)
+                .max_by(|&a, &b| v[a].abs().total_cmp(&v[b].abs()))
+                .unwrap_or(0);
+            names[i]
+        };
+        let (f, w) = (norm(rec.accel), norm(rec.gyro));
+        if f > self.max_specific_force_mps2 {
+            let field = largest(rec.accel, ["ax", "ay", "az"]);
+            let msg = format!(
+                "saturated sample: |f| = {f:.1} m/s² > {} m/s², skipped",
+                self.max_specific_force_mps2
+            );
+            return Some((field, msg));
+        }
+        if w > self.max_rate_rad_s {
+            let field = largest(rec.gyro, ["gx", "gy", "gz"]);
+            let msg = format!(
+                "saturated sample: |ω| = {w:.1} rad/s > {} rad/s, skipped",
+                self.max_rate_rad_s
+            );
+            return Some((field, msg));
+        }
+        None
+    }
+}
 
 /// One sensor record in acquisition-time order.
 #[derive(Debug, Clone, PartialEq)]
@@ -51,6 +119,8 @@ pub struct IngestStats {
     pub agm_rows: u64,
     pub imu_gaps: u64,
     pub first_gaps: Vec<ImuGap>,
+    /// Rates-form samples beyond [`SampleLimits`], skipped (the increment bridges them).
+    pub imu_saturated: u64,
 }
 
 /// Replays a run folder as a merged, time-ordered stream.
@@ -65,11 +135,17 @@ pub struct RunReplay {
     imu_done: bool,
     odometer_done: bool,
     stats: IngestStats,
+    limits: SampleLimits,
     failed: bool,
 }
 
 impl RunReplay {
+    /// The run folder with the default [`SampleLimits`].
     pub fn open(run: &RunFolder) -> Result<Self, InputError> {
+        Self::with_limits(run, SampleLimits::default())
+    }
+
+    pub fn with_limits(run: &RunFolder, limits: SampleLimits) -> Result<Self, InputError> {
         let imu = run.imu()?;
         let increments = IncrementBuilder::new(imu.form());
         Ok(Self {
@@ -82,6 +158,7 @@ impl RunReplay {
             imu_done: false,
             odometer_done: false,
             stats: IngestStats::default(),
+            limits,
             failed: false,
         })
     }
@@ -106,11 +183,31 @@ impl RunReplay {
                 Some(rec) => {
                     let rec = rec?;
                     self.stats.imu_rows += 1;
+                    if self.is_saturated(&rec) {
+                        continue;
+                    }
                     self.next_imu = self.increments.push(&rec);
                 }
             }
         }
         Ok(())
+    }
+
+    /// Logs (the first few) and counts a saturated rates-form sample.
+    fn is_saturated(&mut self, rec: &ImuRecord) -> bool {
+        if self.imu.form() != ImuForm::Rates {
+            return false;
+        }
+        let Some((field, msg)) = self.limits.saturation(rec) else {
+            return false;
+        };
+        self.stats.imu_saturated += 1;
+        if self.stats.imu_saturated <= SATURATED_LOGGED {
+            let (path, line) = self.imu.path_and_line();
+            let e = InputError::new(path, Some(line), Some(field), msg);
+            tracing::warn!("{e}");
+        }
+        true
     }
 
     fn fill_odometer(&mut self) -> Result<(), InputError> {
@@ -201,6 +298,94 @@ pub(crate) mod tests {
             panic!("not imu")
         };
         assert!((i.dv_mps.z + 0.98).abs() < 1e-12);
+    }
+
+    fn imu_events(run: &RunFolder) -> (Vec<ImuIncrement>, IngestStats) {
+        let mut replay = RunReplay::open(run).unwrap();
+        let incs = replay
+            .by_ref()
+            .filter_map(|e| match e.unwrap() {
+                SensorEvent::Imu(i) => Some(i),
+                _ => None,
+            })
+            .collect();
+        (incs, replay.stats())
+    }
+
+    /// Rates form at 100 Hz, at rest (f = −9.8 on z), with sample `k` replaced by `row`.
+    fn rates_with(k: usize, row: &str) -> String {
+        let mut s = String::from("t,gx,gy,gz,ax,ay,az\n");
+        for i in 0..6 {
+            let t = i as f64 * 0.01;
+            if i == k {
+                s += &format!("{t},{row}\n");
+            } else {
+                s += &format!("{t},0,0,0,0,0,-9.8\n");
+            }
+        }
+        s
+    }
+
+    #[test]
+    fn a_saturated_accelerometer_sample_is_skipped_and_bridged() {
+        // 3000 m/s² on one sample: each trapezoid increment around it has a mean of
+        // (3000 − 9.8)/2 ≈ 1495 m/s² on z, under the mechanization's 2000 m/s² limit, so
+        // only a per-sample check can see it.
+        let (_d, run) = folder(&rates_with(3, "0,0,0,0,0,3000"), "t,d1\n0,0\n", None);
+        let (incs, stats) = imu_events(&run);
+        assert_eq!(stats.imu_saturated, 1);
+        assert_eq!(stats.imu_rows, 6);
+        let spans: Vec<(f64, f64)> = incs.iter().map(|i| (i.t_s, i.dt_s)).collect();
+        assert_eq!(spans.len(), 4, "{spans:?}");
+        // The increment after the skipped sample spans (0.02, 0.04] from its neighbours.
+        let bridge = incs[2];
+        assert_eq!(bridge.t_s, 0.04);
+        assert!((bridge.dt_s - 0.02).abs() < 1e-15, "{}", bridge.dt_s);
+        assert!(
+            (bridge.dv_mps.z + 9.8 * bridge.dt_s).abs() < 1e-12,
+            "{}",
+            bridge.dv_mps.z
+        );
+        assert!(incs.iter().all(|i| i.specific_force_mps2().norm() < 9.81));
+    }
+
+    #[test]
+    fn a_saturated_gyro_sample_is_skipped_the_same_way() {
+        let (_d, run) = folder(&rates_with(2, "0,150,0,0,0,-9.8"), "t,d1\n0,0\n", None);
+        let (incs, stats) = imu_events(&run);
+        assert_eq!(stats.imu_saturated, 1);
+        assert_eq!(incs.len(), 4);
+        assert!(incs.iter().all(|i| i.dtheta_rad.norm() == 0.0));
+        assert_eq!(
+            SampleLimits::default().saturation(&ImuRecord {
+                t: 0.0,
+                gyro: [0.0, 150.0, 0.0],
+                accel: [0.0, 0.0, -9.8]
+            }),
+            Some((
+                "gy",
+                "saturated sample: |ω| = 150.0 rad/s > 100 rad/s, skipped".into()
+            ))
+        );
+    }
+
+    #[test]
+    fn samples_at_the_limits_pass_and_increments_form_rows_are_left_to_the_mechanization() {
+        let at = SampleLimits::default();
+        let rec = |g: f64, a: f64| ImuRecord {
+            t: 0.0,
+            gyro: [g, 0.0, 0.0],
+            accel: [0.0, 0.0, a],
+        };
+        assert_eq!(at.saturation(&rec(100.0, -2000.0)), None);
+        assert_eq!(at.saturation(&rec(0.0, -2000.001)).unwrap().0, "az");
+        // Increments form: 40 m/s in 0.01 s is 4000 m/s², refused later by the
+        // mechanization on the increment itself.
+        let inc = "t,dthx,dthy,dthz,dvx,dvy,dvz\n0,0,0,0,0,0,0\n0.01,0,0,0,40,0,0\n0.02,0,0,0,0,0,-0.098\n";
+        let (_d, run) = folder(inc, "t,d1\n0,0\n", None);
+        let (incs, stats) = imu_events(&run);
+        assert_eq!((stats.imu_saturated, incs.len()), (0, 2));
+        assert_eq!(incs[0].dv_mps.x, 40.0);
     }
 
     #[test]

@@ -12,7 +12,7 @@
 //! emitted, an IMU form change, a repeated sequence number).
 
 use crate::udp::{parse_frame, Frame, FrameBody, FrameError, Stream, MAX_FRAME_LEN};
-use crate::SensorEvent;
+use crate::{SampleLimits, SensorEvent};
 use crossbeam_channel::{Receiver, RecvTimeoutError, Sender, TrySendError};
 use pignav_core::imu::IncrementBuilder;
 use pignav_core::runfolder::ImuForm;
@@ -120,7 +120,9 @@ fn total_order_bits(t: f64) -> i64 {
 #[derive(Debug)]
 pub struct LiveMerge {
     window_s: f64,
-    next_seq: [u64; 3],
+    /// The sequence number expected next per stream; u128 because a frame may carry
+    /// u64::MAX itself (fuzz finding: `seq + 1` overflowed).
+    next_seq: [u128; 3],
     last_t: [Option<f64>; 3],
     imu: Option<(ImuForm, IncrementBuilder)>,
     wheels: Option<usize>,
@@ -215,9 +217,11 @@ impl LiveMerge {
             return;
         };
         for s in Stream::ALL {
-            let tail = sent[s as usize].saturating_sub(self.next_seq[s as usize]);
+            let next = self.next_seq[s as usize];
+            let tail = u128::from(sent[s as usize]).saturating_sub(next);
             if tail > 0 {
-                self.count_gap(s, self.next_seq[s as usize], tail);
+                // Both fit: tail > 0 means next < sent ≤ u64::MAX.
+                self.count_gap(s, next as u64, tail as u64);
             }
         }
     }
@@ -235,7 +239,8 @@ impl LiveMerge {
 
     fn count_gap(&mut self, s: Stream, from: u64, missing: u64) {
         self.stats.gaps += 1;
-        self.stats.lost += missing;
+        // Three streams may each lose up to u64::MAX frames (fuzz finding: `+=` overflowed).
+        self.stats.lost = self.stats.lost.saturating_add(missing);
         self.stats.problem(format!(
             "{}: {missing} frame(s) lost from sequence number {from}",
             s.name()
@@ -249,6 +254,7 @@ impl LiveMerge {
 
     fn accept_seq(&mut self, s: Stream, seq: u64) -> bool {
         let next = self.next_seq[s as usize];
+        let seq = u128::from(seq);
         if seq < next {
             self.reject(format!(
                 "{}: sequence number {seq} again or late (expected {next}), dropped",
@@ -257,7 +263,8 @@ impl LiveMerge {
             return false;
         }
         if seq > next {
-            self.count_gap(s, next, seq - next);
+            // Both fit: next < seq ≤ u64::MAX.
+            self.count_gap(s, next as u64, (seq - next) as u64);
         }
         self.next_seq[s as usize] = seq + 1;
         true
@@ -294,6 +301,13 @@ impl LiveMerge {
             );
             self.reject(what);
             return None;
+        }
+        if s.form == ImuForm::Rates {
+            if let Some((field, msg)) = SampleLimits::default().saturation(&s.rec) {
+                // As in a file: skipped, and the next increment bridges it.
+                self.reject(format!("imu: field '{field}' at t={}: {msg}", s.rec.t));
+                return None;
+            }
         }
         builder.push(&s.rec)
     }
@@ -679,6 +693,80 @@ mod tests {
             seq: 0,
             body: FrameBody::EndOfRun(crate::udp::EndOfRun { sent: [imu, odo, 0] }),
         }
+    }
+
+    fn odometer(seq: u64, t: f64) -> Frame {
+        let mut d = [0.0; pignav_core::runfolder::MAX_WHEELS];
+        d[0] = t;
+        Frame {
+            seq,
+            body: FrameBody::Odometer(OdometerRecord { t, wheels: 1, d }),
+        }
+    }
+
+    /// Fuzz finding (`fuzz/artifacts-regressions/udp_frame/`): sequence numbers near
+    /// u64::MAX overflowed `seq + 1` and the lost-frame sum; both are counted exactly or
+    /// saturate instead.
+    #[test]
+    fn sequence_numbers_up_to_u64_max_are_counted_without_overflow() {
+        let max = u64::MAX;
+        let frames = vec![
+            imu(max - 1, 1.0, ImuForm::Rates),
+            imu(max, 1.01, ImuForm::Rates),
+            odometer(max - 1, 1.0),
+            imu(max, 1.02, ImuForm::Rates),
+        ];
+        let mut m = LiveMerge::new(&LiveConfig::default());
+        for f in frames {
+            m.on_frame(f);
+        }
+        m.on_end(Some([max, max, 0]));
+        let s = m.stats().clone();
+        // imu and odometer: max−1 lost before their first frame each, so the sum
+        // saturates; `sent` = max leaves no tail (the last number sent was max−1).
+        assert_eq!((s.lost, s.gaps), (max, 2));
+        assert_eq!(s.frames, [2, 1, 0]);
+        // The third imu frame repeats u64::MAX: a repeat, not a new frame.
+        assert_eq!(s.rejected, 1);
+        assert_eq!(
+            s.first_problems[1],
+            format!("odometer: {} frame(s) lost from sequence number 0", max - 1)
+        );
+        assert_eq!(
+            s.first_problems[2],
+            format!("imu: sequence number {max} again or late (expected 18446744073709551616), dropped")
+        );
+        let mut n = 0;
+        while m.pop_ready().is_some() {
+            n += 1;
+        }
+        assert_eq!(n, 2, "one increment and one odometer reading");
+    }
+
+    #[test]
+    fn a_saturated_rates_frame_is_rejected_and_the_next_increment_bridges_it() {
+        let mut sat = imu(1, 1.01, ImuForm::Rates);
+        if let FrameBody::Imu(s) = &mut sat.body {
+            s.rec.accel = [0.0, 3000.0, -9.8];
+        }
+        let frames = vec![
+            imu(0, 1.0, ImuForm::Rates),
+            sat,
+            imu(2, 1.02, ImuForm::Rates),
+            end(3, 0),
+        ];
+        let (live, stats) = merge_all(frames, &LiveConfig::default());
+        assert_eq!((stats.rejected, stats.lost), (1, 0));
+        assert_eq!(
+            stats.first_problems[0],
+            "imu: field 'ay' at t=1.01: saturated sample: |f| = 3000.0 m/s² > 2000 m/s², skipped"
+        );
+        let [SensorEvent::Imu(i)] = &live[..] else {
+            panic!("{live:?}")
+        };
+        assert_eq!(i.t_s, 1.02);
+        assert!((i.dt_s - 0.02).abs() < 1e-15);
+        assert!((i.dv_mps.z + 9.8 * i.dt_s).abs() < 1e-12);
     }
 
     #[test]
