@@ -99,25 +99,11 @@ pub fn drain<T>(rows: impl Iterator<Item = Result<T, InputError>>, path: &Path) 
 
 /// Helpers of the `udp_frame` target (live-ingest datagrams).
 pub mod udp {
-    use pignav_ingest::udp::MAGIC;
     use pignav_ingest::SensorEvent;
 
-    /// The input cut before every `PGNV`: the first piece (possibly empty, then skipped)
-    /// is whatever precedes the first magic, each later piece starts with it. A frame
-    /// whose payload holds `PGNV` is cut too, which the merge must take as two bad datagrams.
+    /// The input cut before every `PGNV` ([`pignav_ingest::udp::split_before_magic`]).
     pub fn datagrams(data: &[u8]) -> Vec<&[u8]> {
-        let mut starts: Vec<usize> = (0..data.len().saturating_sub(3))
-            .filter(|&i| data[i..i + 4] == MAGIC)
-            .collect();
-        if starts.first() != Some(&0) {
-            starts.insert(0, 0);
-        }
-        starts.push(data.len());
-        starts
-            .windows(2)
-            .map(|w| &data[w[0]..w[1]])
-            .filter(|d| !d.is_empty())
-            .collect()
+        pignav_ingest::udp::split_before_magic(data)
     }
 
     /// The merge order of `LiveMerge` / `RunReplay`: time, then imu < odometer < agm.

@@ -11,8 +11,8 @@
 //! Consumes a simulated run (junction spans from the truth, as tests/consistency.rs) and
 //! the true odometer scales from the simulator's model; prints tables to stdout.
 
-use nalgebra::{Matrix3, Vector3};
-use pignav_core::attitude::{dcm_from_euler, euler_from_dcm, wrap_pi};
+use nalgebra::Matrix3;
+use pignav_core::attitude::euler_from_dcm;
 use pignav_core::runfolder::{read_all, JunctionTruth, RunFolder, TruthRow};
 use pignav_filter::chi2::{fraction_inside_95, nav_nees, nees_bounds_95};
 use pignav_filter::state::{ATT, ODO, POS, VEL};
@@ -31,26 +31,6 @@ struct Bin {
     n: f64,
     inside: f64,
     sums: [f64; COLS.len()],
-}
-
-fn truth_at(truth: &[TruthRow], t: f64) -> Option<NavState> {
-    let i = truth.partition_point(|r| r.t < t);
-    let (a, b) = (truth.get(i.checked_sub(1)?)?, truth.get(i)?);
-    let f = (t - a.t) / (b.t - a.t);
-    let l = |x: f64, y: f64| x + f * (y - x);
-    let ang = |x: f64, y: f64| x.to_radians() + f * wrap_pi((y - x).to_radians());
-    Some(NavState {
-        t_s: t,
-        lat_rad: l(a.lat, b.lat).to_radians(),
-        lon_rad: l(a.lon, b.lon).to_radians(),
-        h_m: l(a.h, b.h),
-        v_ned_mps: Vector3::new(l(a.vn, b.vn), l(a.ve, b.ve), l(a.vd, b.vd)),
-        c_bn: dcm_from_euler(
-            ang(a.roll, b.roll),
-            ang(a.pitch, b.pitch),
-            ang(a.heading, b.heading),
-        ),
-    })
 }
 
 fn print_bins(title: &str, bins: &BTreeMap<i64, Bin>) {
@@ -128,7 +108,7 @@ fn main() {
                 *k += r.correction[ODO + w];
             }
             let t = r.t_s;
-            let Some(tr) = truth_at(&truth, t).filter(|_| t > t_move) else {
+            let Some(tr) = NavState::from_truth(&truth, t).filter(|_| t > t_move) else {
                 return Ok(());
             };
             let nav = r.nav.to_nav();

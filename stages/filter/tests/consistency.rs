@@ -18,33 +18,11 @@
 //! with margin). docs/ACCURACY.md has the per-state diagnosis
 //! (`cargo run -p pignav-filter --example nees_diagnosis`).
 
-use pignav_core::attitude::{dcm_from_euler, wrap_pi};
 use pignav_core::runfolder::{read_all, JunctionTruth, RunFolder, TruthRow};
 use pignav_filter::chi2::{chi2_quantile, fraction_inside_95, nav_nees};
 use pignav_filter::{junctions_from_truth, run_offline_streaming, FilterConfig, JunctionModel};
 use pignav_mechanization::NavState;
 use std::collections::BTreeMap;
-
-/// Truth interpolated linearly at `t` (FORMATS.md scoring rule).
-fn truth_at(truth: &[TruthRow], t: f64) -> Option<NavState> {
-    let i = truth.partition_point(|r| r.t < t);
-    let (a, b) = (truth.get(i.checked_sub(1)?)?, truth.get(i)?);
-    let f = (t - a.t) / (b.t - a.t);
-    let l = |x: f64, y: f64| x + f * (y - x);
-    let ang = |x: f64, y: f64| x.to_radians() + f * wrap_pi((y - x).to_radians());
-    Some(NavState {
-        t_s: t,
-        lat_rad: l(a.lat, b.lat).to_radians(),
-        lon_rad: l(a.lon, b.lon).to_radians(),
-        h_m: l(a.h, b.h),
-        v_ned_mps: nalgebra::Vector3::new(l(a.vn, b.vn), l(a.ve, b.ve), l(a.vd, b.vd)),
-        c_bn: dcm_from_euler(
-            ang(a.roll, b.roll),
-            ang(a.pitch, b.pitch),
-            ang(a.heading, b.heading),
-        ),
-    })
-}
 
 /// Forward position NEES of the epochs in motion, keyed by epoch time (0.1 s ticks; the
 /// geometry seed is fixed, so every noise seed has the same epochs).
@@ -69,7 +47,7 @@ fn position_nees(seed: u64, models: &[JunctionModel]) -> Vec<NeesSeries> {
             let mut nees = NeesSeries::new();
             run_offline_streaming(&run, &cfg, Some(&spans), &mut |e| {
                 let t = e.record.t_s;
-                if let Some(tr) = truth_at(&truth, t).filter(|_| t > t_move) {
+                if let Some(tr) = NavState::from_truth(&truth, t).filter(|_| t > t_move) {
                     if let Some((n3, _)) = nav_nees(&e.record.nav.to_nav(), &e.record.p_post, &tr) {
                         nees.insert((t * 10.0).round() as i64, n3);
                     }

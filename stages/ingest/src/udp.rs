@@ -38,6 +38,25 @@ use pignav_core::runfolder::{AgmRecord, ImuForm, ImuRecord, OdometerRecord, MAX_
 
 /// First four bytes of every frame.
 pub const MAGIC: [u8; 4] = *b"PGNV";
+
+/// A byte stream of concatenated frames (a capture, a fuzz input) cut before every
+/// [`MAGIC`]: the first piece is whatever precedes the first magic (skipped when empty),
+/// each later piece starts with it. A frame whose payload holds the magic is cut too, and
+/// the pieces then read as malformed datagrams, as they would on the wire.
+pub fn split_before_magic(data: &[u8]) -> Vec<&[u8]> {
+    let mut starts: Vec<usize> = (0..data.len().saturating_sub(3))
+        .filter(|&i| data[i..i + 4] == MAGIC)
+        .collect();
+    if starts.first() != Some(&0) {
+        starts.insert(0, 0);
+    }
+    starts.push(data.len());
+    starts
+        .windows(2)
+        .map(|w| &data[w[0]..w[1]])
+        .filter(|d| !d.is_empty())
+        .collect()
+}
 /// The layout version this module reads and writes.
 pub const VERSION: u8 = 1;
 /// Bytes before the payload.

@@ -5,29 +5,14 @@
 //! lost-frame sum (`LiveMerge::accept_seq`, `count_gap`), a panic with overflow checks.
 
 use pignav_ingest::live::{LiveConfig, LiveMerge};
-use pignav_ingest::udp::{parse_frame, MAGIC};
+use pignav_ingest::udp::{parse_frame, split_before_magic};
 use std::path::Path;
-
-fn datagrams(data: &[u8]) -> Vec<&[u8]> {
-    let mut starts: Vec<usize> = (0..data.len().saturating_sub(3))
-        .filter(|&i| data[i..i + 4] == MAGIC)
-        .collect();
-    if starts.first() != Some(&0) {
-        starts.insert(0, 0);
-    }
-    starts.push(data.len());
-    starts
-        .windows(2)
-        .map(|w| &data[w[0]..w[1]])
-        .filter(|d| !d.is_empty())
-        .collect()
-}
 
 /// Runs one input to the end; returns (frames per stream, lost, malformed, events out).
 fn replay(data: &[u8]) -> ([u64; 3], u64, u64, usize) {
     let mut m = LiveMerge::new(&LiveConfig::default());
     let mut events = 0;
-    for d in datagrams(data) {
+    for d in split_before_magic(data) {
         match parse_frame(d) {
             Ok(f) => m.on_frame(f),
             Err(e) => m.on_malformed(&e),

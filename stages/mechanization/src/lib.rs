@@ -18,8 +18,9 @@ pub use alignment::{AlignError, StaticAlignment, ALIGN_GRAVITY_TOLERANCE, ALIGN_
 pub use strapdown::{IncrementSnapshot, StepStats, Strapdown, StrapdownConfig, StrapdownSnapshot};
 
 use nalgebra::{Matrix3, Vector3};
-use pignav_core::attitude::{dcm_from_rotation_vector, rotation_vector_from_dcm, wrap_pi};
+use pignav_core::attitude::{dcm_from_euler, dcm_from_rotation_vector, rotation_vector_from_dcm, wrap_pi};
 use pignav_core::earth::{meridian_radius_m, transverse_radius_m};
+use pignav_core::runfolder::TruthRow;
 
 /// Whole-state navigation solution at `t_s`.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -31,6 +32,31 @@ pub struct NavState {
     pub v_ned_mps: Vector3<f64>,
     /// C_b^n: resolves body FRD vectors in NED.
     pub c_bn: Matrix3<f64>,
+}
+
+impl NavState {
+    /// The state of a truth track (`truth.csv` rows, time-ordered) at `t_s`, interpolated
+    /// linearly between the rows around it (the FORMATS.md scoring rule; angles the short
+    /// way round). `None` outside the track.
+    pub fn from_truth(truth: &[TruthRow], t_s: f64) -> Option<NavState> {
+        let i = truth.partition_point(|r| r.t < t_s);
+        let (a, b) = (truth.get(i.checked_sub(1)?)?, truth.get(i)?);
+        let f = (t_s - a.t) / (b.t - a.t);
+        let l = |x: f64, y: f64| x + f * (y - x);
+        let ang = |x: f64, y: f64| x.to_radians() + f * wrap_pi((y - x).to_radians());
+        Some(NavState {
+            t_s,
+            lat_rad: l(a.lat, b.lat).to_radians(),
+            lon_rad: l(a.lon, b.lon).to_radians(),
+            h_m: l(a.h, b.h),
+            v_ned_mps: Vector3::new(l(a.vn, b.vn), l(a.ve, b.ve), l(a.vd, b.vd)),
+            c_bn: dcm_from_euler(
+                ang(a.roll, b.roll),
+                ang(a.pitch, b.pitch),
+                ang(a.heading, b.heading),
+            ),
+        })
+    }
 }
 
 /// Closed-loop feedback from the error-state filter. Error convention (estimate minus
@@ -199,5 +225,34 @@ mod tests {
         assert!(c.is_finite());
         c.accel_bias_delta_mps2.y = f64::NAN;
         assert!(!c.is_finite());
+    }
+
+    #[test]
+    fn truth_is_interpolated_linearly_with_heading_the_short_way_round() {
+        let row = |t: f64, lat: f64, vn: f64, heading: f64| TruthRow {
+            t,
+            lat,
+            lon: 10.0,
+            h: 100.0,
+            vn,
+            ve: 0.0,
+            vd: 0.0,
+            roll: 0.0,
+            pitch: 0.0,
+            heading,
+        };
+        let truth = [row(0.0, 50.0, 1.0, 359.0), row(1.0, 50.001, 3.0, 1.0)];
+        let s = NavState::from_truth(&truth, 0.25).unwrap();
+        assert!((s.lat_rad.to_degrees() - 50.00025).abs() < 1e-12);
+        assert!((s.v_ned_mps.x - 1.5).abs() < 1e-12);
+        // 359° → 1° passes north: at a quarter of the way, 359.5°
+        let (_, _, heading) = pignav_core::attitude::euler_from_dcm(&s.c_bn);
+        assert!(
+            (wrap_pi(heading).to_degrees() + 0.5).abs() < 1e-9,
+            "{}",
+            heading.to_degrees()
+        );
+        assert_eq!(NavState::from_truth(&truth, -0.1), None);
+        assert_eq!(NavState::from_truth(&truth, 1.1), None);
     }
 }

@@ -3,36 +3,12 @@
 //!
 //! `cargo run --release -p pignav-smoother --example sim_eval -- corridor 7 clone [lever]`
 
-use pignav_core::attitude::dcm_from_euler;
 use pignav_core::earth::LocalGrid;
 use pignav_core::runfolder::{read_all, JunctionTruth, Landmark, RunFolder, TrajectoryRow, TruthRow};
 use pignav_filter::chi2::{fraction_inside_95, nav_nees};
 use pignav_filter::{junctions_from_truth, run_offline, FilterConfig, JunctionModel};
 use pignav_mechanization::NavState;
 use pignav_smoother::{Smoother, SmootherConfig};
-
-fn truth_at(truth: &[TruthRow], t: f64) -> Option<NavState> {
-    let i = truth.partition_point(|r| r.t < t);
-    if i == 0 || i >= truth.len() {
-        return None;
-    }
-    let (a, b) = (&truth[i - 1], &truth[i]);
-    let f = (t - a.t) / (b.t - a.t);
-    let l = |x: f64, y: f64| x + f * (y - x);
-    let ang = |x: f64, y: f64| x + f * pignav_core::attitude::wrap_pi((y - x).to_radians()).to_degrees();
-    Some(NavState {
-        t_s: t,
-        lat_rad: l(a.lat, b.lat).to_radians(),
-        lon_rad: l(a.lon, b.lon).to_radians(),
-        h_m: l(a.h, b.h),
-        v_ned_mps: nalgebra::Vector3::new(l(a.vn, b.vn), l(a.ve, b.ve), l(a.vd, b.vd)),
-        c_bn: dcm_from_euler(
-            ang(a.roll, b.roll).to_radians(),
-            ang(a.pitch, b.pitch).to_radians(),
-            ang(a.heading, b.heading).to_radians(),
-        ),
-    })
-}
 
 fn row_at(rows: &[TrajectoryRow], t: f64) -> Option<(f64, f64, f64)> {
     let i = rows.partition_point(|r| r.t < t);
@@ -58,7 +34,7 @@ fn report(name: &str, rows: &[TrajectoryRow], truth: &[TruthRow], landmarks: &[L
     let errs: Vec<f64> = rows
         .iter()
         .filter_map(|r| {
-            let t = truth_at(truth, r.t)?;
+            let t = NavState::from_truth(truth, r.t)?;
             Some(horiz(
                 r.lat,
                 r.lon,
@@ -144,7 +120,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             .rows
             .partition_point(|r| r.t < probe_t)
             .min(res.rows.len() - 1);
-        if let Some(tr) = truth_at(&truth, res.rows[i].t) {
+        if let Some(tr) = NavState::from_truth(&truth, res.rows[i].t) {
             let th = tr.euler_rad().2.to_degrees();
             let d = |h: f64| pignav_core::attitude::wrap_pi((h - th).to_radians()).to_degrees();
             println!(
@@ -159,7 +135,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     report("smoothed", &smoothed, &truth, &landmarks);
     let (mut n3, mut n9) = (Vec::new(), Vec::new());
     for r in &res.records {
-        if let Some(t) = truth_at(&truth, r.t_s) {
+        if let Some(t) = NavState::from_truth(&truth, r.t_s) {
             if let Some((a, b)) = nav_nees(&r.nav.to_nav(), &r.p_post, &t) {
                 n3.push(a);
                 n9.push(b);
