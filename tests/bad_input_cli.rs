@@ -22,11 +22,21 @@ struct Case {
 impl Case {
     /// Simulates the good folder, applies `edit` to it, runs it.
     fn new(edit: impl FnOnce(&Path)) -> Case {
+        Case::with_config(edit, None)
+    }
+    /// The same with `--config FILE`, FILE holding `pignav_toml`.
+    fn with_config(edit: impl FnOnce(&Path), pignav_toml: Option<&str>) -> Case {
         let dir = tempfile::tempdir().unwrap();
         let run = simulate(dir.path(), "bad_input_base.toml", 5);
         edit(&run);
         let out = dir.path().join("out");
-        let r = run_to_end(run_cmd(&run, &out, "threads", &[]), dir.path(), "run", LIMIT);
+        let config = dir.path().join("pignav.toml");
+        let mut extra = Vec::new();
+        if let Some(text) = pignav_toml {
+            std::fs::write(&config, text).unwrap();
+            extra = vec!["--config", config.to_str().unwrap()];
+        }
+        let r = run_to_end(run_cmd(&run, &out, "threads", &extra), dir.path(), "run", LIMIT);
         assert_ne!(r.status.code(), Some(101), "panic: {}", r.stderr);
         assert!(!r.stderr.contains("panicked"), "{}", r.stderr);
         Case {
@@ -330,6 +340,20 @@ fn saturated_gyro_samples_are_skipped_by_ingest_and_logged() {
             c.p("imu.csv")
         ));
     }
+}
+
+#[test]
+fn ingest_takes_its_saturation_limits_from_the_mechanization_section_of_pignav_toml() {
+    // 50 rad/s passes the default 100 rad/s limit, not a pignav.toml limit of 40 rad/s
+    let c = Case::with_config(
+        |r| set_field(r, "imu.csv", 5001, 3, "50"),
+        Some("[mechanization]\nmax_rate_rad_s = 40.0\n"),
+    );
+    assert_recoveries(&c.succeeds(), &[("ingest", "imu_saturated", 1)]);
+    c.logs(&format!(
+        "{}:5001: field 'gz': saturated sample: |ω| = 50.0 rad/s > 40 rad/s, skipped",
+        c.p("imu.csv")
+    ));
 }
 
 #[test]

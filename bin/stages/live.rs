@@ -8,7 +8,7 @@ use crate::operator::{IngestStatus, ReplayBar, StatusPublisher, INGEST_STATUS};
 use anyhow::{Context, Result};
 use pignav_core::runfolder::names;
 use pignav_ingest::live::{LiveConfig, LiveReplay};
-use pignav_ingest::{IngestStats, RunReplay, SensorEvent};
+use pignav_ingest::{IngestStats, RunReplay, SampleLimits, SensorEvent};
 use std::path::Path;
 
 /// The operator's view of the source (`crate::operator`): off unless stderr is a terminal.
@@ -24,14 +24,27 @@ impl EventSource {
     /// sent after the "listening" line on stderr are received).
     pub fn open(ctx: &StageContext) -> Result<Self> {
         let operator = &ctx.config.operator;
+        // The mechanization's limits on an increment apply to every raw sample here, so a
+        // pignav.toml that changes them changes both.
+        let mech = &ctx.config.mechanization;
+        let limits = SampleLimits {
+            max_rate_rad_s: mech.max_rate_rad_s,
+            max_specific_force_mps2: mech.max_specific_force_mps2,
+        };
         let Some(addr) = ctx.udp else {
             // A paced replay shows the status line instead of the bar.
             let bar =
                 (operator.progress && !operator.status).then(|| ReplayBar::new(&ctx.run.path(names::IMU)));
-            return Ok(Self::Files(Box::new(RunReplay::open(&ctx.run)?), bar));
+            return Ok(Self::Files(
+                Box::new(RunReplay::with_limits(&ctx.run, limits)?),
+                bar,
+            ));
         };
-        let live = LiveReplay::bind(addr, &LiveConfig::default())
-            .with_context(|| format!("--udp {addr}: cannot bind"))?;
+        let config = LiveConfig {
+            limits,
+            ..LiveConfig::default()
+        };
+        let live = LiveReplay::bind(addr, &config).with_context(|| format!("--udp {addr}: cannot bind"))?;
         eprintln!(
             "live ingest: listening on {} (SO_RCVBUF {} bytes)",
             live.local_addr(),

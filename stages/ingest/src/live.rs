@@ -42,6 +42,8 @@ pub struct LiveConfig {
     /// After the first frame, this long without any frame ends the run as if the
     /// end-of-run frame had been lost (s). Default 10 s.
     pub idle_timeout_s: f64,
+    /// Rates-form samples beyond these are saturated: skipped and counted as rejected.
+    pub limits: SampleLimits,
 }
 
 impl Default for LiveConfig {
@@ -51,6 +53,7 @@ impl Default for LiveConfig {
             queue_frames: 65_536,
             reorder_window_s: 0.05,
             idle_timeout_s: 10.0,
+            limits: SampleLimits::default(),
         }
     }
 }
@@ -132,11 +135,13 @@ pub struct LiveMerge {
     arrivals: u64,
     ended: bool,
     stats: LiveStats,
+    limits: SampleLimits,
 }
 
 impl LiveMerge {
     pub fn new(config: &LiveConfig) -> Self {
         Self {
+            limits: config.limits,
             window_s: config.reorder_window_s,
             next_seq: [0; 3],
             last_t: [None; 3],
@@ -303,7 +308,7 @@ impl LiveMerge {
             return None;
         }
         if s.form == ImuForm::Rates {
-            if let Some((field, msg)) = SampleLimits::default().saturation(&s.rec) {
+            if let Some((field, msg)) = self.limits.saturation(&s.rec) {
                 // As in a file: skipped, and the next increment bridges it.
                 self.reject(format!("imu: field '{field}' at t={}: {msg}", s.rec.t));
                 return None;
