@@ -86,6 +86,19 @@ pub enum SpecError {
         stage: String,
         from: String,
     },
+    #[error(
+        "{file}: stage '{stage}': input '{from}': field 'queue': {queue} cannot hold the {delay} corrections \
+         in flight (feedback_delay_epochs = {delay}); at least {} are needed, or producer and consumer \
+         block each other",
+        delay + 1
+    )]
+    FeedbackQueueShort {
+        file: String,
+        stage: String,
+        from: String,
+        queue: usize,
+        delay: u64,
+    },
     #[error("{file}: stage '{stage}': output '{output}' has {n} consumers, at most {MAX_CONSUMERS}")]
     TooManyConsumers {
         file: String,
@@ -337,6 +350,18 @@ impl Topology {
                         from: i.from.clone(),
                     });
                 }
+                // The consumer takes a feedback message only D epochs after it was sent
+                // while the producer runs on, so up to D are queued (plus the EOS): a
+                // shorter queue blocks the producer, which starves the consumer.
+                if let Some(delay) = i.feedback_delay_epochs.filter(|&d| (i.queue as u64) < d + 1) {
+                    return Err(SpecError::FeedbackQueueShort {
+                        file: f(),
+                        stage: s.name.clone(),
+                        from: i.from.clone(),
+                        queue: i.queue,
+                        delay,
+                    });
+                }
                 inputs.push(InputSpec {
                     from_stage: ps.to_string(),
                     from_output: po.to_string(),
@@ -581,6 +606,11 @@ outputs = [{ name = "fb", type = "correction" }]
         assert_eq!(
             err(&OK.replace("feedback_delay_epochs = 2", "feedback_delay_epochs = 0")),
             "t.toml: stage 'a': input 'c.fb': field 'feedback_delay_epochs': must be at least 1"
+        );
+        assert_eq!(
+            err(&OK.replace("feedback_delay_epochs = 2", "feedback_delay_epochs = 4")),
+            "t.toml: stage 'a': input 'c.fb': field 'queue': 4 cannot hold the 4 corrections in flight \
+             (feedback_delay_epochs = 4); at least 5 are needed, or producer and consumer block each other"
         );
         assert!(err("[[stage]]\nname = \"a\"\nbogus = 1\n").contains("unknown field `bogus`"));
         assert_eq!(err(""), "t.toml: no stage declared");
