@@ -25,6 +25,10 @@ pub const FLAG_WATERMARK: u32 = 2;
 /// such a message: the end-of-run flush. Its age is shutdown latency, recorded apart
 /// from the steady-state age (`final_age` in the latency summary).
 pub const FLAG_FINAL: u32 = 4;
+/// Header flag: the last message of its epoch on this stream, so it also closes that
+/// epoch (as a separate [`Header::epoch_close`] would, without a message of its own).
+/// Set by the stage loop ([`crate::stage::Outputs::close_epoch`]), never by a logic.
+pub const FLAG_CLOSES_EPOCH: u32 = 8;
 
 /// Common prefix of every message.
 #[repr(C)]
@@ -44,7 +48,7 @@ pub struct Header {
     pub ingest_mono_ns: u64,
     /// Application-defined sub-kind (free for the producing stage).
     pub kind: u32,
-    /// [`FLAG_EOS`] | [`FLAG_WATERMARK`] | [`FLAG_FINAL`].
+    /// [`FLAG_EOS`] | [`FLAG_WATERMARK`] | [`FLAG_FINAL`] | [`FLAG_CLOSES_EPOCH`].
     pub flags: u32,
 }
 const _: () = assert!(size_of::<Header>() == 40);
@@ -77,6 +81,11 @@ impl Header {
     }
     pub fn is_epoch_close(&self) -> bool {
         self.is_watermark() && self.origin_t_s == f64::INFINITY
+    }
+    /// Whether this message closes its epoch: a close of its own, or the epoch's last
+    /// message carrying [`FLAG_CLOSES_EPOCH`].
+    pub fn closes_epoch(&self) -> bool {
+        self.is_epoch_close() || self.flags & FLAG_CLOSES_EPOCH != 0
     }
 }
 

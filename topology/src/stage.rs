@@ -18,6 +18,10 @@
 //!   inputs closed k (the logic keys what it sends by the message it handles, so it can
 //!   send nothing of epoch k after that). Without them a merge would hold the last
 //!   message of an epoch until the next epoch's traffic shows up: one epoch of latency.
+//!   [`Outputs`] holds each forward output's last message until the next send, a close
+//!   or the loop's next wait, so a close usually rides on the epoch's last message
+//!   ([`crate::messages::FLAG_CLOSES_EPOCH`]) instead of costing a message of its own
+//!   (one per forward output and epoch).
 //! * **Feedback inputs** (`feedback_delay_epochs = D`): a feedback message of epoch k is
 //!   applied right before the first forward message of epoch ≥ k + D. Before handling a
 //!   forward message of epoch e ≥ D the loop *blocks* until the feedback stream has
@@ -32,7 +36,7 @@
 //! A stage without inputs is a source: `produce` is called until it returns false.
 
 use crate::latency::StageLatency;
-use crate::messages::{mono_now_ns, Header, Message, MsgType, FLAG_EOS, FLAG_FINAL};
+use crate::messages::{mono_now_ns, Header, Message, MsgType, FLAG_CLOSES_EPOCH, FLAG_EOS, FLAG_FINAL};
 use crate::spec::StageSpec;
 use crate::transport::{Publisher, StopFlag, Subscriber, TransportError};
 use std::cmp::Ordering;
@@ -71,6 +75,8 @@ pub struct Outputs<'a> {
     last_epoch: Vec<Option<u64>>,
     /// Last epoch closed per port.
     closed: Vec<Option<u64>>,
+    /// The last message sent on each forward port, not yet published.
+    held: Vec<Option<Message>>,
     latency: StageLatency,
     record_age_on_send: bool,
     arrival_ns: u64,
@@ -80,14 +86,15 @@ pub struct Outputs<'a> {
 
 impl Outputs<'_> {
     /// Publishes on output `port`; the loop assigns `header.seq`. Blocks while a
-    /// consumer's queue is full.
+    /// consumer's queue is full. On a forward output the message is held until the
+    /// next send on that port, an epoch close, or the loop's next wait, whichever comes
+    /// first, so a close can ride on the epoch's last message instead of following it.
     pub fn send(&mut self, port: usize, msg: impl Into<Message>) -> anyhow::Result<()> {
         let mut m: Message = msg.into();
         let n = self.ports.len();
-        let p = self
-            .ports
-            .get_mut(port)
-            .ok_or_else(|| anyhow::anyhow!("output index {port} out of range (stage has {n})"))?;
+        if port >= n {
+            anyhow::bail!("output index {port} out of range (stage has {n})");
+        }
         let h = m.header_mut();
         if self.closed[port].is_some_and(|c| h.epoch <= c) && !h.is_epoch_close() {
             anyhow::bail!(
@@ -99,26 +106,62 @@ impl Outputs<'_> {
         }
         self.last_epoch[port] = Some(h.epoch);
         h.flags |= self.final_flag;
-        h.seq = self.next_seq[port];
-        h.flags &= !FLAG_EOS;
-        self.next_seq[port] += 1;
-        let ingest = h.ingest_mono_ns;
-        p.publish(&m)?;
-        if self.record_age_on_send && ingest != 0 {
-            self.latency.record_age(mono_now_ns().saturating_sub(ingest));
+        h.flags &= !(FLAG_EOS | FLAG_CLOSES_EPOCH);
+        self.flush_port(port)?;
+        if self.feeds_feedback[port] {
+            self.publish(port, m)
+        } else {
+            self.held[port] = Some(m);
+            Ok(())
         }
-        Ok(())
     }
-    /// Closes `epoch` on every forward output ([`Header::epoch_close`]): promises that
-    /// nothing more of that epoch is sent. A port already past it needs no close.
+    /// Closes `epoch` on every forward output: promises that nothing more of that epoch
+    /// is sent. A port whose held message is of that epoch carries the close on it
+    /// ([`FLAG_CLOSES_EPOCH`]); others get an [`Header::epoch_close`] of their own. A
+    /// port already past the epoch needs no close.
     pub fn close_epoch(&mut self, epoch: u64) -> anyhow::Result<()> {
         for p in 0..self.ports.len() {
             let passed = self.last_epoch[p].is_some_and(|e| e > epoch);
             if self.feeds_feedback[p] || passed || self.closed[p].is_some_and(|c| c >= epoch) {
                 continue;
             }
-            self.send(p, Message::marker(self.types[p], Header::epoch_close(epoch)))?;
+            match self.held[p].take() {
+                Some(mut m) if m.header().epoch == epoch => {
+                    m.header_mut().flags |= FLAG_CLOSES_EPOCH;
+                    self.publish(p, m)?;
+                }
+                held => {
+                    if let Some(m) = held {
+                        self.publish(p, m)?;
+                    }
+                    self.publish(p, Message::marker(self.types[p], Header::epoch_close(epoch)))?;
+                }
+            }
             self.closed[p] = Some(epoch);
+        }
+        Ok(())
+    }
+    /// Publishes every held message: before the loop waits, and at the end.
+    fn flush(&mut self) -> anyhow::Result<()> {
+        for p in 0..self.ports.len() {
+            self.flush_port(p)?;
+        }
+        Ok(())
+    }
+    fn flush_port(&mut self, port: usize) -> anyhow::Result<()> {
+        match self.held[port].take() {
+            Some(m) => self.publish(port, m),
+            None => Ok(()),
+        }
+    }
+    fn publish(&mut self, port: usize, mut m: Message) -> anyhow::Result<()> {
+        let h = m.header_mut();
+        h.seq = self.next_seq[port];
+        self.next_seq[port] += 1;
+        let ingest = h.ingest_mono_ns;
+        self.ports[port].publish(&m)?;
+        if self.record_age_on_send && ingest != 0 {
+            self.latency.record_age(mono_now_ns().saturating_sub(ingest));
         }
         Ok(())
     }
@@ -315,11 +358,18 @@ impl<'a> Loop<'a, '_> {
             }
         }
         st.last_key = Some(key);
-        if h.is_epoch_close() {
-            st.closed_epoch = Some(h.epoch);
+        let forward_watermark = h.is_watermark() && st.input.feedback_delay_epochs.is_none();
+        if h.closes_epoch() {
+            // nothing more of this epoch follows on this input
+            st.last_key = Some((h.epoch, f64::INFINITY));
+            // A data message closes its epoch once handled (see `run_stage`): this
+            // stage may still send in that epoch while handling it.
+            if forward_watermark {
+                st.closed_epoch = Some(h.epoch);
+            }
         }
         // A forward watermark's whole news is its key, now in `last_key`.
-        if !(h.is_watermark() && st.input.feedback_delay_epochs.is_none()) {
+        if !forward_watermark {
             st.head = Some(m);
         }
         Ok(())
@@ -451,6 +501,7 @@ pub fn run_stage<'a>(
         next_seq: vec![0; n_out],
         last_epoch: vec![None; n_out],
         closed: vec![None; n_out],
+        held: (0..n_out).map(|_| None).collect(),
         latency: std::mem::replace(latency, StageLatency::new(spec_name)),
         record_age_on_send: is_source,
         arrival_ns: 0,
@@ -468,6 +519,7 @@ pub fn run_stage<'a>(
             }
             out.arrival_ns = mono_now_ns();
             let more = logic.produce(&mut out).map_err(logic_err)?;
+            out.flush().map_err(logic_err)?;
             let t0 = out.arrival_ns;
             out.latency.record_service(mono_now_ns().saturating_sub(t0));
             if !more {
@@ -481,6 +533,7 @@ pub fn run_stage<'a>(
             }
             let cand = lp.forward_min();
             if let Some(i) = lp.undecided_input(cand) {
+                out.flush().map_err(logic_err)?;
                 lp.fetch(i)?;
                 continue;
             }
@@ -492,9 +545,13 @@ pub fn run_stage<'a>(
             })?;
             let Some(m) = lp.ins[b].head.take() else { break };
             deliver(&mut lp, b, &m, logic, &mut out).map_err(logic_err)?;
+            if m.header().closes_epoch() {
+                lp.ins[b].closed_epoch = Some(epoch);
+            }
         }
         out.final_flag = FLAG_FINAL;
         logic.on_end(&mut out).map_err(logic_err)?;
+        out.flush().map_err(logic_err)?;
     }
     for p in 0..n_out {
         let mut eos = Message::marker(spec.outputs[p].ty, Default::default());
@@ -569,6 +626,7 @@ fn gate_feedback(
             if epoch < d || reached || lp.ins[j].ended || lp.ins[j].head.is_some() {
                 break;
             }
+            out.flush().map_err(GateError::Logic)?;
             lp.fetch(j)?;
         }
     }
@@ -817,6 +875,61 @@ inputs = [{ from = "m.z" }]
             "epoch 0 and its close go out before epoch 1 is sent, then epoch 1 and EOS"
         );
         assert_eq!(rep.handled, vec![2, 1]);
+    }
+
+    #[test]
+    fn a_close_riding_on_the_last_message_is_forwarded_on_the_last_message() {
+        let topo = Topology::parse(CLOSE_TOPO, "t.toml").unwrap();
+        let spec = topo.stage("m").unwrap().clone();
+        let stop = StopFlag::new();
+        let (tx_x, rx_x) = bounded::<Message>(16);
+        let (tx_y, rx_y) = bounded::<Message>(16);
+        let (tx_z, rx_z) = bounded::<Message>(16);
+        // Each input's only message of epoch 0 also closes it; epoch 1 comes only once
+        // m has passed epoch 0 on and closed it.
+        feed(&tx_x, vec![wm(0, 0, 0.2, FLAG_CLOSES_EPOCH)]);
+        feed(&tx_y, vec![wm(0, 0, 0.5, FLAG_CLOSES_EPOCH)]);
+        let watcher = std::thread::spawn(move || {
+            let mut seen = Vec::new();
+            while let Ok(m) = rx_z.recv_timeout(Duration::from_secs(10)) {
+                let h = *m.header();
+                seen.push((h.epoch, h.origin_t_s, h.flags));
+                if h.closes_epoch() {
+                    feed(&tx_x, vec![wm(1, 1, 1.0, 0), wm(2, 0, 0.0, FLAG_EOS)]);
+                    feed(&tx_y, vec![wm(1, 0, 0.0, FLAG_EOS)]);
+                }
+                if h.is_eos() {
+                    break;
+                }
+            }
+            seen
+        });
+        let subs: Vec<Box<dyn Subscriber<Message>>> = vec![
+            Box::new(ChanSubscriber::new("x".into(), rx_x, stop.clone())),
+            Box::new(ChanSubscriber::new("y".into(), rx_y, stop.clone())),
+        ];
+        let pubs: Vec<Box<dyn Publisher<Message>>> = vec![Box::new(
+            crate::transport::chan::ChanPublisher::new("z".into(), vec![tx_z], stop.clone()),
+        )];
+        let mut lat = StageLatency::new("m");
+        let cfg = LoopConfig {
+            idle_tick: Duration::from_millis(10),
+            stop,
+        };
+        let rep = run_stage(&spec, &mut Relay, subs, pubs, &mut lat, &cfg).unwrap();
+        let seen = watcher.join().unwrap();
+        assert_eq!(
+            seen,
+            vec![
+                (0, 0.2, 0),
+                (0, 0.5, FLAG_CLOSES_EPOCH),
+                (1, 1.0, 0),
+                (0, 0.0, FLAG_EOS)
+            ],
+            "the close of epoch 0 rides on its last message; no close message of its own"
+        );
+        assert_eq!(rep.handled, vec![2, 1]);
+        assert_eq!(rep.sent, vec![4]);
     }
 
     #[test]

@@ -285,6 +285,21 @@ pub mod ipc {
             .map_err(|e| ipc_err(name, e))
     }
 
+    /// Retries a full consumer queue a few times at once, then sleeps between retries.
+    /// iceoryx2's own wait yields the CPU up to 10,000 times first: at `--speed max` a
+    /// producer always runs into its slowest consumer's full queue, and on 2 cores those
+    /// yields took CPU from the very stage it waited for (the 10-minute replay made
+    /// 393,223 `sched_yield` calls in ingest alone). The sleep is far shorter than the
+    /// time a consumer needs to drain a queue of epoch messages, so throughput does not
+    /// suffer, and at real time queues are never full.
+    fn wait_for_space(info: &iceoryx2::port::BackpressureInfo) -> iceoryx2::port::BackpressureAction {
+        const IMMEDIATE_RETRIES: u64 = 4;
+        if info.retries >= IMMEDIATE_RETRIES {
+            std::thread::sleep(Duration::from_micros(50));
+        }
+        iceoryx2::port::BackpressureAction::Retry
+    }
+
     /// Producer side of one output.
     pub struct IpcPublisher<W: Wire + ZeroCopySend> {
         params: EdgeParams,
@@ -310,6 +325,7 @@ pub mod ipc {
                 .publisher_builder()
                 .max_loaned_samples(2)
                 .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
+                .set_backpressure_handler(wait_for_space)
                 .create()
                 .map_err(|e| ipc_err(&params.label(), e))?;
             let ename = services::data_event(&params.run_id, &params.stage, &params.output);
