@@ -84,6 +84,11 @@ impl SampleLimits {
     }
 }
 
+/// Tie-break ranks for equal times: IMU, odometer, AGM.
+const RANK_IMU: u8 = 0;
+const RANK_ODOMETER: u8 = 1;
+const RANK_AGM: u8 = 2;
+
 /// One sensor record in acquisition-time order.
 #[derive(Debug, Clone, PartialEq)]
 pub enum SensorEvent {
@@ -104,9 +109,9 @@ impl SensorEvent {
     /// Tie-break rank for equal times.
     fn rank(&self) -> u8 {
         match self {
-            SensorEvent::Imu(_) => 0,
-            SensorEvent::Odometer(_) => 1,
-            SensorEvent::Agm(_) => 2,
+            SensorEvent::Imu(_) => RANK_IMU,
+            SensorEvent::Odometer(_) => RANK_ODOMETER,
+            SensorEvent::Agm(_) => RANK_AGM,
         }
     }
 }
@@ -223,28 +228,29 @@ impl RunReplay {
         Ok(())
     }
 
+    /// The earliest pending event by (time, rank). The choice is made on times and ranks
+    /// alone, so only the chosen record is moved (an AGM's id is never cloned).
     fn next_event(&mut self) -> Result<Option<SensorEvent>, InputError> {
         self.fill_imu()?;
         self.fill_odometer()?;
         let candidates = [
-            self.next_imu.map(SensorEvent::Imu),
-            self.next_odometer.map(SensorEvent::Odometer),
-            self.agms.front().cloned().map(SensorEvent::Agm),
+            self.next_imu.as_ref().map(|i| (i.t_s, RANK_IMU)),
+            self.next_odometer.as_ref().map(|o| (o.t, RANK_ODOMETER)),
+            self.agms.front().map(|a| (a.t, RANK_AGM)),
         ];
         let best = candidates
             .into_iter()
             .flatten()
-            .min_by(|a, b| a.t_s().total_cmp(&b.t_s()).then(a.rank().cmp(&b.rank())));
-        match &best {
-            Some(SensorEvent::Imu(_)) => self.next_imu = None,
-            Some(SensorEvent::Odometer(_)) => self.next_odometer = None,
-            Some(SensorEvent::Agm(_)) => {
-                self.agms.pop_front();
+            .min_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        Ok(match best {
+            Some((_, RANK_IMU)) => self.next_imu.take().map(SensorEvent::Imu),
+            Some((_, RANK_ODOMETER)) => self.next_odometer.take().map(SensorEvent::Odometer),
+            Some(_) => {
                 self.stats.agm_rows += 1;
+                self.agms.pop_front().map(SensorEvent::Agm)
             }
-            None => {}
-        }
-        Ok(best)
+            None => None,
+        })
     }
 }
 
