@@ -6,6 +6,7 @@
 
 use super::StageContext;
 use anyhow::Result;
+use pignav_core::attitude::pitch_heading_from_dcm;
 use pignav_detector::{DetectorConfig, JunctionDetector, JunctionEvent, JunctionKind};
 use pignav_topology::messages::{Header, JunctionWire};
 use pignav_topology::{Message, Outputs, StageLogic};
@@ -85,12 +86,26 @@ fn event_wire(header: Header, e: &JunctionEvent) -> JunctionWire {
     }
 }
 
+/// Wheels sorted on the stack; a gauge with more falls back to the heap.
+const MAX_STACK_WHEELS: usize = 8;
+
 /// The middle wheel reading: one slipping wheel cannot move it.
 fn median_distance(d: &[f64]) -> f64 {
-    let mut v: Vec<f64> = d.to_vec();
-    v.sort_by(f64::total_cmp);
+    let mut stack = [0.0; MAX_STACK_WHEELS];
+    let mut heap = Vec::new();
+    let v: &mut [f64] = if d.len() <= MAX_STACK_WHEELS {
+        stack[..d.len()].copy_from_slice(d);
+        &mut stack[..d.len()]
+    } else {
+        heap.extend_from_slice(d);
+        &mut heap
+    };
+    v.sort_unstable_by(f64::total_cmp);
     let n = v.len();
-    if n % 2 == 1 {
+    if n == 0 {
+        // No wheel: not finite, so the detector rejects and counts the sample.
+        f64::NAN
+    } else if n % 2 == 1 {
         v[n / 2]
     } else {
         0.5 * (v[n / 2 - 1] + v[n / 2])
@@ -124,7 +139,9 @@ impl StageLogic for DetectorStage {
             (NAV, Message::NavState(batch)) => {
                 if let Some(det) = &mut self.detector {
                     for s in batch.states() {
-                        let (_, pitch, heading) = s.nav_state().euler_rad();
+                        // The detector needs the track direction only: no roll atan2.
+                        let c_bn = nalgebra::Matrix3::from_row_slice(&s.c_bn);
+                        let (pitch, heading) = pitch_heading_from_dcm(&c_bn);
                         det.push_attitude(s.t_s, heading, pitch)?;
                     }
                 }
@@ -140,5 +157,19 @@ impl StageLogic for DetectorStage {
             det.finish();
         }
         self.publish(self.last_header, out)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::median_distance;
+
+    #[test]
+    fn median_distance_ignores_one_slipping_wheel_on_stack_and_heap() {
+        assert_eq!(median_distance(&[10.0, 10.2, 3.0]), 10.0);
+        assert_eq!(median_distance(&[10.0, 10.2, 3.0, 10.4]), 0.5 * (10.0 + 10.2));
+        let many: Vec<f64> = (0..11).map(|i| f64::from(i) * 0.5).rev().collect();
+        assert_eq!(median_distance(&many), 2.5);
+        assert!(median_distance(&[]).is_nan());
     }
 }

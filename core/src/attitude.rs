@@ -30,15 +30,21 @@ pub fn dcm_from_euler(roll_rad: f64, pitch_rad: f64, heading_rad: f64) -> Matrix
 /// (roll, pitch, heading) in rad from C_b^n; heading in (-π, π]. Groves eq. 2.17.
 pub fn euler_from_dcm(c_bn: &Matrix3<f64>) -> (f64, f64, f64) {
     let roll = c_bn[(2, 1)].atan2(c_bn[(2, 2)]);
+    let (pitch, heading) = pitch_heading_from_dcm(c_bn);
+    (roll, pitch, heading)
+}
+
+/// (pitch, heading) in rad of [`euler_from_dcm`], bit for bit, without the roll's atan2
+/// (for consumers of the track direction only). Groves eq. 2.17.
+pub fn pitch_heading_from_dcm(c_bn: &Matrix3<f64>) -> (f64, f64) {
     let pitch = (-c_bn[(2, 0)]).atan2((c_bn[(2, 1)].powi(2) + c_bn[(2, 2)].powi(2)).sqrt());
     let heading = c_bn[(1, 0)].atan2(c_bn[(0, 0)]);
-    (roll, pitch, heading)
+    (pitch, heading)
 }
 
 /// Exact rotation matrix of a rotation vector (Rodrigues). Groves eq. 2.37.
 pub fn dcm_from_rotation_vector(phi: &Vector3<f64>) -> Matrix3<f64> {
     let a2 = phi.norm_squared();
-    let s = skew(phi);
     // Series below 1e-8 rad² keeps full precision where sin(a)/a loses it.
     let (f1, f2) = if a2 < 1e-8 {
         (
@@ -49,7 +55,22 @@ pub fn dcm_from_rotation_vector(phi: &Vector3<f64>) -> Matrix3<f64> {
         let a = a2.sqrt();
         (a.sin() / a, (1.0 - a.cos()) / a2)
     };
-    Matrix3::identity() + s * f1 + s * s * f2
+    // I + f1 [φ×] + f2 [φ×]², with [φ×]² = φφᵀ − |φ|² I (Groves eq. 2.37 / 2.27): nine
+    // products instead of a 3×3 matrix product.
+    let (x, y, z) = (phi.x, phi.y, phi.z);
+    let (sx, sy, sz) = (f1 * x, f1 * y, f1 * z);
+    let (xy, xz, yz) = (f2 * x * y, f2 * x * z, f2 * y * z);
+    Matrix3::new(
+        1.0 + f2 * (x * x - a2),
+        xy - sz,
+        xz + sy,
+        xy + sz,
+        1.0 + f2 * (y * y - a2),
+        yz - sx,
+        xz - sy,
+        yz + sx,
+        1.0 + f2 * (z * z - a2),
+    )
 }
 
 /// Rotation vector of a rotation matrix (inverse of [`dcm_from_rotation_vector`]).
@@ -99,6 +120,51 @@ pub fn wrap_pi(rad: f64) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn rodrigues_outer_product_form_matches_the_skew_square_form() {
+        for phi in [
+            Vector3::new(0.3, -0.5, 0.8),
+            Vector3::new(1e-5, 2e-5, -3e-6),
+            Vector3::new(-2.9, 0.1, 0.4),
+            Vector3::zeros(),
+        ] {
+            let a2: f64 = phi.norm_squared();
+            let (f1, f2) = if a2 < 1e-8 {
+                (
+                    1.0 - a2 / 6.0 + a2 * a2 / 120.0,
+                    0.5 - a2 / 24.0 + a2 * a2 / 720.0,
+                )
+            } else {
+                let a = a2.sqrt();
+                (a.sin() / a, (1.0 - a.cos()) / a2)
+            };
+            let s = skew(&phi);
+            let reference = Matrix3::identity() + s * f1 + s * s * f2;
+            let c = dcm_from_rotation_vector(&phi);
+            // Elements are ≤ 1 in size; the two forms round differently by a few ε.
+            assert!(
+                (c - reference).amax() <= 8.0 * f64::EPSILON,
+                "{phi}: {}",
+                (c - reference).amax()
+            );
+            assert!((c * c.transpose() - Matrix3::identity()).amax() <= 8.0 * f64::EPSILON);
+        }
+    }
+
+    #[test]
+    fn pitch_heading_is_euler_without_roll_bit_for_bit() {
+        for &(r, p, h) in &[
+            (0.3, -0.2, 2.9),
+            (-3.0, 1.2, -0.4),
+            (0.0, 0.0, 0.0),
+            (1.0, -1.5, 3.1),
+        ] {
+            let c = dcm_from_euler(r, p, h);
+            let (_, pitch, heading) = euler_from_dcm(&c);
+            assert_eq!(pitch_heading_from_dcm(&c), (pitch, heading));
+        }
+    }
 
     #[test]
     fn euler_round_trip() {

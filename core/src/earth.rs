@@ -25,25 +25,102 @@ const GAMMA_E: f64 = 9.780_325_335_9;
 /// Somigliana constant k.
 const SOMIGLIANA_K: f64 = 0.001_931_852_652_41;
 
+/// Earth quantities that depend on latitude and height only, from one `sin_cos` and one
+/// `sqrt`: a mechanization step needs the radii, gravity, Earth and transport rate all at
+/// the same midpoint, and recomputing sin L for each cost five transcendental calls.
+/// The free functions below are thin wrappers over it, so the simulator and the
+/// mechanization evaluate the same expressions.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LocalEarth {
+    pub lat_rad: f64,
+    pub h_m: f64,
+    pub sin_lat: f64,
+    pub cos_lat: f64,
+    /// R_M (m), on the ellipsoid (add `h_m` for the point).
+    pub meridian_radius_m: f64,
+    /// R_N (m), on the ellipsoid (add `h_m` for the point).
+    pub transverse_radius_m: f64,
+    /// Normal gravity magnitude (m/s^2) at (lat, h).
+    pub gravity_mps2: f64,
+}
+
+/// sqrt(1 − e² sin²L) and the radii (R_M, R_N) from sin²L. Groves eq. 2.105–2.106.
+fn radii_from_sin2(s2: f64) -> (f64, f64, f64) {
+    let d = 1.0 - E2 * s2;
+    let q = d.sqrt();
+    // d^1.5 as d·√d: the same value to an ulp, a fraction of the cost of powf.
+    (q, A_M * (1.0 - E2) / (d * q), A_M / q)
+}
+
+/// Normal gravity from sin²L, sqrt(1 − e² sin²L) and h. Somigliana on the ellipsoid,
+/// Groves eq. 2.134; height correction Groves eq. 2.139.
+fn gravity_from_sin2(s2: f64, q: f64, h_m: f64) -> f64 {
+    let g0 = GAMMA_E * (1.0 + SOMIGLIANA_K * s2) / q;
+    let m = OMEGA_IE * OMEGA_IE * A_M * A_M * B_M / GM;
+    g0 * (1.0 - 2.0 / A_M * (1.0 + F + m - 2.0 * F * s2) * h_m + 3.0 * h_m * h_m / (A_M * A_M))
+}
+
+impl LocalEarth {
+    pub fn new(lat_rad: f64, h_m: f64) -> Self {
+        let (sin_lat, cos_lat) = lat_rad.sin_cos();
+        let s2 = sin_lat * sin_lat;
+        let (q, rm, rn) = radii_from_sin2(s2);
+        Self {
+            lat_rad,
+            h_m,
+            sin_lat,
+            cos_lat,
+            meridian_radius_m: rm,
+            transverse_radius_m: rn,
+            gravity_mps2: gravity_from_sin2(s2, q, h_m),
+        }
+    }
+
+    /// Gravity vector in NED (m/s^2): normal gravity along +down.
+    pub fn gravity_ned(&self) -> Vector3<f64> {
+        Vector3::new(0.0, 0.0, self.gravity_mps2)
+    }
+
+    /// ω_ie^n (rad/s). Groves eq. 5.41.
+    pub fn earth_rate_ned(&self) -> Vector3<f64> {
+        Vector3::new(OMEGA_IE * self.cos_lat, 0.0, -OMEGA_IE * self.sin_lat)
+    }
+
+    /// ω_en^n (rad/s) for a NED velocity. Groves eq. 5.44; tan L as sin L / cos L (within
+    /// an ulp of `tan`, on a term of ~1e-10 rad/s).
+    pub fn transport_rate_ned(&self, v_ned: &Vector3<f64>) -> Vector3<f64> {
+        let rn = self.transverse_radius_m + self.h_m;
+        let rm = self.meridian_radius_m + self.h_m;
+        Vector3::new(
+            v_ned.y / rn,
+            -v_ned.x / rm,
+            -v_ned.y * (self.sin_lat / self.cos_lat) / rn,
+        )
+    }
+
+    /// (L̇, λ̇, ḣ) for a NED velocity. Groves eq. 5.56.
+    pub fn geodetic_rates(&self, v_ned: &Vector3<f64>) -> Vector3<f64> {
+        let rn = self.transverse_radius_m + self.h_m;
+        let rm = self.meridian_radius_m + self.h_m;
+        Vector3::new(v_ned.x / rm, v_ned.y / (rn * self.cos_lat), -v_ned.z)
+    }
+}
+
 /// Meridian (north-south) radius of curvature R_M (m). Groves eq. 2.105.
 pub fn meridian_radius_m(lat_rad: f64) -> f64 {
-    let s2 = lat_rad.sin().powi(2);
-    A_M * (1.0 - E2) / (1.0 - E2 * s2).powf(1.5)
+    radii_from_sin2(lat_rad.sin().powi(2)).1
 }
 
 /// Transverse (prime vertical) radius of curvature R_N (m). Groves eq. 2.106.
 pub fn transverse_radius_m(lat_rad: f64) -> f64 {
-    let s2 = lat_rad.sin().powi(2);
-    A_M / (1.0 - E2 * s2).sqrt()
+    radii_from_sin2(lat_rad.sin().powi(2)).2
 }
 
 /// Normal gravity magnitude (m/s^2) at latitude and ellipsoidal height.
 /// Somigliana on the ellipsoid, Groves eq. 2.134; height correction Groves eq. 2.139.
 pub fn normal_gravity(lat_rad: f64, h_m: f64) -> f64 {
     let s2 = lat_rad.sin().powi(2);
-    let g0 = GAMMA_E * (1.0 + SOMIGLIANA_K * s2) / (1.0 - E2 * s2).sqrt();
-    let m = OMEGA_IE * OMEGA_IE * A_M * A_M * B_M / GM;
-    g0 * (1.0 - 2.0 / A_M * (1.0 + F + m - 2.0 * F * s2) * h_m + 3.0 * h_m * h_m / (A_M * A_M))
+    gravity_from_sin2(s2, radii_from_sin2(s2).0, h_m)
 }
 
 /// Gravity vector in NED (m/s^2): normal gravity along +down.
@@ -58,16 +135,12 @@ pub fn earth_rate_ned(lat_rad: f64) -> Vector3<f64> {
 
 /// Transport rate ω_en^n (rad/s) of the NED frame moving over the ellipsoid. Groves eq. 5.44.
 pub fn transport_rate_ned(lat_rad: f64, h_m: f64, v_ned: &Vector3<f64>) -> Vector3<f64> {
-    let rn = transverse_radius_m(lat_rad) + h_m;
-    let rm = meridian_radius_m(lat_rad) + h_m;
-    Vector3::new(v_ned.y / rn, -v_ned.x / rm, -v_ned.y * lat_rad.tan() / rn)
+    LocalEarth::new(lat_rad, h_m).transport_rate_ned(v_ned)
 }
 
 /// Time derivative of (lat, lon, h) for a NED velocity. Groves eq. 5.56.
 pub fn geodetic_rates(lat_rad: f64, h_m: f64, v_ned: &Vector3<f64>) -> Vector3<f64> {
-    let rn = transverse_radius_m(lat_rad) + h_m;
-    let rm = meridian_radius_m(lat_rad) + h_m;
-    Vector3::new(v_ned.x / rm, v_ned.y / (rn * lat_rad.cos()), -v_ned.z)
+    LocalEarth::new(lat_rad, h_m).geodetic_rates(v_ned)
 }
 
 /// Geodetic (lat, lon in rad, h in m) to ECEF (m). Groves eq. 2.112.
@@ -145,6 +218,34 @@ mod tests {
         // Free-air gradient about -3.086e-6 s^-2 per metre.
         let grad = normal_gravity(0.8, 1000.0) - normal_gravity(0.8, 0.0);
         assert!((grad / 1000.0 + 3.086e-6).abs() < 0.01e-6, "{grad}");
+    }
+
+    #[test]
+    fn local_earth_matches_the_closed_forms() {
+        for &(lat_deg, h) in &[
+            (0.0f64, 0.0),
+            (45.0, 80.0),
+            (-33.9, -20.0),
+            (62.0, 4000.0),
+            (89.9, 10.0),
+        ] {
+            let lat = lat_deg.to_radians();
+            let e = LocalEarth::new(lat, h);
+            let d = 1.0 - E2 * lat.sin().powi(2);
+            // Groves eq. 2.105 with powf, the form d·√d replaces: equal to a few ulp.
+            let rm_pow = A_M * (1.0 - E2) / d.powf(1.5);
+            assert!((e.meridian_radius_m - rm_pow).abs() <= 4.0 * f64::EPSILON * rm_pow);
+            assert_eq!(e.meridian_radius_m, meridian_radius_m(lat));
+            assert_eq!(e.transverse_radius_m, transverse_radius_m(lat));
+            assert_eq!(e.gravity_mps2, normal_gravity(lat, h));
+            assert_eq!(e.earth_rate_ned(), earth_rate_ned(lat));
+            let v = Vector3::new(3.0, -2.0, 0.1);
+            let rn = A_M / d.sqrt() + h;
+            // tan L from sin/cos against tan: the down transport rate to 4 ulp.
+            let wd = -v.y * lat.tan() / rn;
+            assert!((e.transport_rate_ned(&v).z - wd).abs() <= 4.0 * f64::EPSILON * wd.abs());
+            assert_eq!(e.geodetic_rates(&v).y, v.y / (rn * lat.cos()));
+        }
     }
 
     #[test]

@@ -215,6 +215,22 @@ struct Burst {
     peak_amp: f64,
 }
 
+/// (Σω_y, Σω_z) over the samples `lo..=hi`, slid one sample at a time.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+struct GyroSum {
+    lo: u64,
+    hi: u64,
+    sum: [f64; 2],
+    /// Slides since the last direct summation.
+    slides: u32,
+}
+
+/// The running gyro sum is recomputed directly after this many slides. Each slide adds
+/// two roundings of at most ε·Σ|ω| (ε = 2⁻⁵³), so the sum drifts by at most
+/// 2·1024·ε·W·max|ω| over a window of W samples: 1.1e-11 rad/s for W = 101 at 1 rad/s,
+/// a mean error of 1e-13 rad/s against turn-rate thresholds of ~1e-3 rad/s.
+const GYRO_RESUM_EVERY: u32 = 1024;
+
 /// Most welds kept for one open bend (a 100 m bend holds 8 joints).
 const MAX_NESTED_WELDS: usize = 64;
 
@@ -247,6 +263,10 @@ struct State {
     sigma_fast: NoiseFloor,
     gyro_floor: NoiseFloor,
     gyro_hop_max: f64,
+    /// Running window sum of the gyro moving average; `None` (e.g. an older snapshot):
+    /// rebuilt directly at the next sample.
+    #[serde(default)]
+    gyro_sum: Option<GyroSum>,
     open: Option<OpenJunction>,
     #[serde(default)]
     burst: Option<Burst>,
@@ -362,6 +382,7 @@ impl JunctionDetector {
             sigma_fast: NoiseFloor::new(sizes.floor_fast),
             gyro_floor: NoiseFloor::new(sizes.floor_len),
             gyro_hop_max: 0.0,
+            gyro_sum: None,
             open: None,
             burst: None,
             nested: Vec::new(),
@@ -671,22 +692,64 @@ impl JunctionDetector {
     }
 
     /// Turn rate of sample j: |centred mean of (ω_y, ω_z)| − Ω_ie, roll-invariant.
+    /// Called for j = 0, 1, 2, … in order, so the window sum slides by a sample at a time
+    /// (O(1) per sample instead of O(window); see [`GYRO_RESUM_EVERY`] for its drift bound).
     fn smooth_gyro(&mut self, j: u64) {
         let h = self.sizes.gyro_half as u64;
         let lo = j.saturating_sub(h);
         let hi = (j + h).min(self.state.n_pushed - 1);
-        let (mut sy, mut sz) = (0.0, 0.0);
-        for i in lo..=hi {
-            let k = self.idx(i);
-            sy += self.state.wy[k];
-            sz += self.state.wz[k];
-        }
+        let [sy, sz] = self.gyro_window_sum(lo, hi);
         let inv = 1.0 / (hi - lo + 1) as f64;
         let rate = ((sy * inv).hypot(sz * inv) - OMEGA_IE).max(0.0);
         let k = self.idx(j);
         self.state.rate[k] = rate;
         self.state.gyro_hop_max = self.state.gyro_hop_max.max(rate);
         self.state.gyro_ready = j + 1;
+    }
+
+    /// (Σω_y, Σω_z) over `lo..=hi`: the running sum slid forward, or summed directly
+    /// when it is due a resummation or does not lead up to this window.
+    fn gyro_window_sum(&mut self, lo: u64, hi: u64) -> [f64; 2] {
+        let g = match self.state.gyro_sum {
+            Some(g) if g.slides < GYRO_RESUM_EVERY && g.lo <= lo && g.hi <= hi && lo <= g.hi + 1 => {
+                let mut sum = g.sum;
+                for i in g.lo..lo {
+                    let k = self.idx(i);
+                    sum[0] -= self.state.wy[k];
+                    sum[1] -= self.state.wz[k];
+                }
+                for i in g.hi + 1..=hi {
+                    let k = self.idx(i);
+                    sum[0] += self.state.wy[k];
+                    sum[1] += self.state.wz[k];
+                }
+                GyroSum {
+                    lo,
+                    hi,
+                    sum,
+                    slides: g.slides + 1,
+                }
+            }
+            _ => GyroSum {
+                lo,
+                hi,
+                sum: self.gyro_window_sum_direct(lo, hi),
+                slides: 0,
+            },
+        };
+        self.state.gyro_sum = Some(g);
+        g.sum
+    }
+
+    /// (Σω_y, Σω_z) over `lo..=hi`, summed in order.
+    fn gyro_window_sum_direct(&self, lo: u64, hi: u64) -> [f64; 2] {
+        let (mut sy, mut sz) = (0.0, 0.0);
+        for i in lo..=hi {
+            let k = self.idx(i);
+            sy += self.state.wy[k];
+            sz += self.state.wz[k];
+        }
+        [sy, sz]
     }
 
     /// Denoises the window starting at sample `s` and assigns amplitudes to its central hop
@@ -818,11 +881,7 @@ impl JunctionDetector {
             let j = self.state.next_class;
             let k = self.idx(j);
             let (t, amp, rate) = (self.state.t_s[k], self.state.amp[k], self.state.rate[k]);
-            // Body y/z rate rotated by the integrated roll into a frame that does not roll.
             self.state.roll_rad += self.state.wx[k] * dt;
-            let (sin_r, cos_r) = self.state.roll_rad.sin_cos();
-            let (wy, wz) = (self.state.wy[k], self.state.wz[k]);
-            let (turn_y, turn_z) = (wy * cos_r - wz * sin_r, wy * sin_r + wz * cos_r);
             // Cheap test first: the odometer look-ups run only for samples that could pass.
             let mut acc_on = thr_acc.is_some_and(|thr| {
                 amp > thr * self.min_prior_factor() && {
@@ -845,6 +904,11 @@ impl JunctionDetector {
                 self.open_at(t);
             }
             if let Some(o) = self.state.open.as_mut() {
+                // Body y/z rate rotated by the integrated roll into a frame that does not
+                // roll; only an open junction integrates it, so straight pipe skips the trig.
+                let (sin_r, cos_r) = self.state.roll_rad.sin_cos();
+                let (wy, wz) = (self.state.wy[k], self.state.wz[k]);
+                let (turn_y, turn_z) = (wy * cos_r - wz * sin_r, wy * sin_r + wz * cos_r);
                 o.run_peak_amp = o.run_peak_amp.max(amp);
                 o.run_peak_rate = o.run_peak_rate.max(rate);
                 o.run_deflection += rate * dt;
@@ -1091,4 +1155,104 @@ pub fn detect_batch(
     d.finish();
     events.extend(d.drain_events());
     Ok(events)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::Vector3;
+
+    /// Rate of sample j from the direct in-order window sum (the pre-running-sum code).
+    fn direct_rate(d: &JunctionDetector, j: u64) -> f64 {
+        let h = d.sizes.gyro_half as u64;
+        let (lo, hi) = (j.saturating_sub(h), (j + h).min(d.state.n_pushed - 1));
+        let [sy, sz] = d.gyro_window_sum_direct(lo, hi);
+        let inv = 1.0 / (hi - lo + 1) as f64;
+        ((sy * inv).hypot(sz * inv) - OMEGA_IE).max(0.0)
+    }
+
+    #[test]
+    fn running_gyro_sum_stays_within_its_rounding_bound_of_the_direct_sum() {
+        let fs = 1000.0;
+        let mut d = JunctionDetector::new(DetectorConfig::default(), fs).unwrap();
+        let w = (2 * d.sizes.gyro_half + 1) as f64;
+        // Large offsets with small wiggles: the cancellation a running sum is worst at.
+        let mut seed = 12345u64;
+        let mut noise = || {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (seed >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+        };
+        let n = 5 * GYRO_RESUM_EVERY as u64 + 300;
+        let mut max_w = 0.0f64;
+        let (mut max_err, mut resums) = (0.0f64, 0);
+        let check = |d: &JunctionDetector, j: u64, max_w: f64| {
+            // Per component: the direct sum's (W−1)ε·Σ|ω| plus two roundings per slide,
+            // all ≤ W·max|ω|, over at most GYRO_RESUM_EVERY slides; the mean divides by W,
+            // the norm of a 2-vector multiplies by at most √2; hypot and the scale by 1/W
+            // add a few ε of the rate.
+            let per_component = (w + 2.0 * f64::from(GYRO_RESUM_EVERY)) * f64::EPSILON * max_w;
+            let bound = std::f64::consts::SQRT_2 * per_component + 4.0 * f64::EPSILON * 3.0 * max_w;
+            let err = (d.state.rate[d.idx(j)] - direct_rate(d, j)).abs();
+            assert!(
+                err <= bound,
+                "sample {j}: |running − direct| = {err:e} > {bound:e}"
+            );
+            err
+        };
+        for i in 0..n {
+            let t = i as f64 / fs;
+            let rate = Vector3::new(
+                0.01 * noise(),
+                2.0 + 0.3 * (7.0 * t).sin() + 1e-3 * noise(),
+                -1.5 + 0.2 * (3.0 * t).cos() + 1e-3 * noise(),
+            );
+            max_w = max_w.max(rate.amax());
+            let inc = ImuIncrement {
+                t_s: (i + 1) as f64 / fs,
+                dt_s: 1.0 / fs,
+                dtheta_rad: rate / fs,
+                dv_mps: Vector3::new(0.2 * noise(), 0.0, -9.8) / fs,
+            };
+            d.push_imu(&inc).unwrap();
+            if d.state.gyro_ready > 0 {
+                max_err = max_err.max(check(&d, d.state.gyro_ready - 1, max_w));
+                resums += usize::from(d.state.gyro_sum.is_some_and(|g| g.slides == 0));
+            }
+        }
+        let ready = d.state.gyro_ready;
+        d.finish();
+        // The tail: the window shrinks at the end of data, the sum slides off its old end.
+        for j in ready..n {
+            max_err = max_err.max(check(&d, j, max_w));
+        }
+        assert!(resums >= 5, "the running sum was resummed {resums} times");
+        assert!(
+            max_err > 0.0,
+            "running and direct sums never differed: the test is vacuous"
+        );
+    }
+
+    #[test]
+    fn a_snapshot_without_the_running_sum_resumes_from_a_direct_sum() {
+        let fs = 1000.0;
+        let mut d = JunctionDetector::new(DetectorConfig::default(), fs).unwrap();
+        let inc = |i: u64| ImuIncrement {
+            t_s: (i + 1) as f64 / fs,
+            dt_s: 1.0 / fs,
+            dtheta_rad: Vector3::new(0.0, 0.3 + 1e-4 * (i % 7) as f64, -0.1) / fs,
+            dv_mps: Vector3::new(0.0, 0.0, -9.8) / fs,
+        };
+        for i in 0..500 {
+            d.push_imu(&inc(i)).unwrap();
+        }
+        let mut snap = d.freeze();
+        snap.state.gyro_sum = None;
+        let mut e = JunctionDetector::thaw(snap).unwrap();
+        e.push_imu(&inc(500)).unwrap();
+        let j = e.state.gyro_ready - 1;
+        assert_eq!(e.state.rate[e.idx(j)], direct_rate(&e, j));
+        assert_eq!(e.state.gyro_sum.map(|g| g.slides), Some(0));
+    }
 }

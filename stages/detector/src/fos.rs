@@ -283,9 +283,9 @@ impl FosWorkspace {
             return Err(FosError::NonFinite { index });
         }
         let inv_n = 1.0 / n as f64;
-        let mean_square = y.iter().map(|v| v * v).sum::<f64>() * inv_n;
+        let mean_square = dot(y, y) * inv_n;
         for m in 0..self.k {
-            self.yp[m] = cands.row(m).iter().zip(y).map(|(p, v)| p * v).sum::<f64>() * inv_n;
+            self.yp[m] = dot(cands.row(m), y) * inv_n;
             self.dmm[m] = cands.avg(m, m);
             self.cm[m] = self.yp[m];
             self.taken[m] = false;
@@ -402,4 +402,43 @@ pub fn fos(cands: &CandidateSet, y: &[f64], stop: &FosStop) -> Result<FosModel, 
         mean_square: s.mean_square,
         stop: s.stop,
     })
+}
+
+/// Σ aᵢbᵢ in four interleaved partial sums: an in-order f64 sum is one chain of
+/// dependent adds (4 cycles each) that the compiler may not reorder; four chains run in
+/// parallel and vectorise. Rounding differs from the in-order sum, both within the
+/// standard bound n·ε·Σ|aᵢbᵢ| (Higham 2002, §4.2).
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    let n = a.len().min(b.len());
+    let (a, b) = (&a[..n], &b[..n]);
+    let mut acc = [0.0f64; 4];
+    let (ca, cb) = (a.chunks_exact(4), b.chunks_exact(4));
+    let (ra, rb) = (ca.remainder(), cb.remainder());
+    for (x, y) in ca.zip(cb) {
+        for l in 0..4 {
+            acc[l] += x[l] * y[l];
+        }
+    }
+    let tail: f64 = ra.iter().zip(rb).map(|(x, y)| x * y).sum();
+    (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail
+}
+
+#[cfg(test)]
+mod tests {
+    use super::dot;
+
+    #[test]
+    fn four_lane_dot_is_the_in_order_sum_within_the_rounding_bound() {
+        for n in [0usize, 1, 3, 4, 7, 160, 161, 163] {
+            let a: Vec<f64> = (0..n).map(|i| (0.37 * i as f64).sin() * 1e3).collect();
+            let b: Vec<f64> = (0..n).map(|i| 1.0 + (1.3 * i as f64).cos()).collect();
+            let in_order: f64 = a.iter().zip(&b).map(|(x, y)| x * y).sum();
+            let abs: f64 = a.iter().zip(&b).map(|(x, y)| (x * y).abs()).sum();
+            // Both sums are within n·ε·Σ|aᵢbᵢ| of the exact value.
+            let bound = 2.0 * n as f64 * f64::EPSILON * abs;
+            let d = (dot(&a, &b) - in_order).abs();
+            assert!(d <= bound, "n = {n}: {d:e} > {bound:e}");
+        }
+        assert_eq!(dot(&[1.0, 2.0, 3.0, 4.0, 5.0], &[1.0; 5]), 15.0);
+    }
 }

@@ -29,7 +29,7 @@
 use crate::NavState;
 use nalgebra::{Matrix3, Vector3};
 use pignav_core::attitude::{dcm_from_rotation_vector, orthonormalize, wrap_pi};
-use pignav_core::earth::{earth_rate_ned, geodetic_rates, gravity_ned, transport_rate_ned};
+use pignav_core::earth::LocalEarth;
 use pignav_core::imu::ImuIncrement;
 use serde::{Deserialize, Serialize};
 
@@ -271,14 +271,16 @@ impl Strapdown {
         let lat_mid = s.lat_rad + half * self.geodetic_rate_prev.x;
         let h_mid = s.h_m + half * self.geodetic_rate_prev.z;
         let v_pred = s.v_ned_mps + self.accel_ned_prev_mps2 * half;
-        let w_ie = earth_rate_ned(lat_mid);
-        let w_en = transport_rate_ned(lat_mid, h_mid, &v_pred);
+        // One sin/cos and sqrt serve the radii, gravity and both rates at the midpoint.
+        let earth = LocalEarth::new(lat_mid, h_mid);
+        let w_ie = earth.earth_rate_ned();
+        let w_en = earth.transport_rate_ned(&v_pred);
         let zeta = (w_ie + w_en) * dt;
 
         // Resolve in n(k): mean of C_n(k−1)^n(t) over the interval is I − ½[ζ×] (Groves §5.5).
         let dv_b_in_n = s.c_bn * dv_sf_b;
         let dv_sf_n = dv_b_in_n - zeta.cross(&dv_b_in_n) * 0.5;
-        let g = gravity_ned(lat_mid, h_mid);
+        let g = earth.gravity_ned();
         let v_mid = s.v_ned_mps + (dv_sf_n + g * dt) * 0.5;
         // Groves §5.4 velocity equation: gravity and Coriolis at the midpoint.
         let dv_n = dv_sf_n + (g - (w_ie * 2.0 + w_en).cross(&v_mid)) * dt;
@@ -295,7 +297,7 @@ impl Strapdown {
         }
 
         // Trapezoidal position, Groves eq. 5.56 at the midpoint latitude/height.
-        let rates = geodetic_rates(lat_mid, h_mid, &((s.v_ned_mps + v_new) * 0.5));
+        let rates = earth.geodetic_rates(&((s.v_ned_mps + v_new) * 0.5));
         let mut lon = s.lon_rad + rates.y * dt;
         if lon.abs() > std::f64::consts::PI {
             lon = wrap_pi(lon);
