@@ -11,6 +11,7 @@ use nalgebra::Vector3;
 use pignav_core::imu::ImuIncrement;
 use pignav_core::runfolder::{names, ImuReader, OdometerReader, RunFolder};
 use pignav_filter::{FilterOutput, JunctionKind, JunctionSpan, OnlineFilter, RunTiming};
+use pignav_mechanization::NavState;
 use pignav_topology::messages::{record_kind, CorrectionWire, Header, JunctionWire, RecordWire};
 use pignav_topology::{Message, Outputs, StageLogic};
 
@@ -28,6 +29,7 @@ pub struct FilterStage {
     last_header: Header,
     outputs: Vec<FilterOutput>,
     bytes: Vec<u8>,
+    samples: Vec<(NavState, ImuIncrement)>,
 }
 
 /// Launch and arrival times the filter needs from the run folder.
@@ -66,6 +68,7 @@ impl FilterStage {
             last_header: Header::default(),
             outputs: Vec::new(),
             bytes: Vec::new(),
+            samples: Vec::new(),
         })
     }
 
@@ -137,7 +140,8 @@ impl StageLogic for FilterStage {
         self.last_header = key;
         match (input, msg) {
             (NAV, Message::NavState(batch)) => {
-                let mut samples = Vec::with_capacity(batch.states().len());
+                let mut samples = std::mem::take(&mut self.samples);
+                samples.clear();
                 for s in batch.states() {
                     let dt_s = self.prev_t_s.map_or(0.0, |p| s.t_s - p);
                     self.prev_t_s = Some(s.t_s);
@@ -149,8 +153,12 @@ impl StageLogic for FilterStage {
                     };
                     samples.push((s.nav_state(), inc));
                 }
-                self.filter
-                    .on_nav(key.epoch, key.origin_t_s, samples, &mut self.outputs)?;
+                let res = self
+                    .filter
+                    .on_nav(key.epoch, key.origin_t_s, samples.drain(..), &mut self.outputs);
+                // The buffer is reused by the next batch: no allocation per message.
+                self.samples = samples;
+                res?;
             }
             (ODOMETER, Message::Odometer(batch)) => {
                 for r in batch.records() {

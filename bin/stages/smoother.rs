@@ -79,17 +79,33 @@ impl StageLogic for SmootherStage {
         self.last_header = rec.header;
         match rec.header.kind {
             record_kind::EPOCH | record_kind::EPOCH_REFERENCE => {
-                let record = EpochRecord::decode(rec.payload()).ok_or_else(|| {
-                    anyhow::anyhow!("smoother: epoch record of {} bytes has the wrong size", rec.len)
-                })?;
+                let wrong_size =
+                    || anyhow::anyhow!("smoother: epoch record of {} bytes has the wrong size", rec.len);
+                // Only fixed-lag keeps records in memory; the other modes spill the bytes as
+                // received and the forward row reads just the words it shows, so nothing is
+                // decoded or re-encoded per epoch.
+                let fixed_lag = self
+                    .smoother
+                    .as_ref()
+                    .is_some_and(|s| s.config().mode == SmootherMode::FixedLag);
+                let (row, record) = if fixed_lag {
+                    let r = EpochRecord::decode(rec.payload()).ok_or_else(wrong_size)?;
+                    (r.trajectory_row(), Some(r))
+                } else {
+                    let row = EpochRecord::encoded_trajectory_row(rec.payload()).ok_or_else(wrong_size)?;
+                    (row, None)
+                };
                 self.rows.push(RowWire {
                     kind: row_kind::FORWARD,
                     _pad: 0,
-                    values: record.trajectory_row().to_array(),
+                    values: row.to_array(),
                 });
                 if let Some(s) = &mut self.smoother {
                     let mut sink = smoothed_sink(&mut self.rows);
-                    s.push(record, &mut sink)?;
+                    match record {
+                        Some(r) => s.push(r, &mut sink)?,
+                        None => s.push_encoded(rec.payload(), &mut sink)?,
+                    }
                     if rec.header.kind == record_kind::EPOCH_REFERENCE {
                         s.mark_reference(&mut sink)?;
                     }

@@ -179,23 +179,119 @@ pub(crate) fn gate_table(p: f64) -> [f64; MAX_GROUP + 1] {
     g
 }
 
-/// (F Δt) M for F Δt given by its nonzeros (row, column, value).
-fn sparse_mul(nz: &[(usize, usize, f64)], m: &Matrix) -> Matrix {
-    let mut out = Matrix::zeros();
-    for &(i, j, v) in nz {
-        for c in 0..N {
-            out[(i, c)] += v * m[(j, c)];
-        }
-    }
-    out
+/// F Δt by rows: each row's nonzeros in ascending column order. Every product below
+/// sums, per entry, the same terms in the same order (from 0.0, ascending column) as the
+/// dense product with its zero terms skipped, so results do not depend on the layout.
+/// Fixed-size, so a propagation allocates nothing.
+pub(crate) struct SparseRows {
+    len: [usize; N],
+    col: [[usize; N]; N],
+    val: [[f64; N]; N],
 }
 
-fn sparse_mul_vec(nz: &[(usize, usize, f64)], x: &Vector) -> Vector {
-    let mut out = Vector::zeros();
-    for &(i, j, v) in nz {
-        out[i] += v * x[j];
+impl SparseRows {
+    /// The nonzeros of `f`, scaled by `dt_s`.
+    pub(crate) fn scaled(f: &Matrix, dt_s: f64) -> Self {
+        let mut s = Self {
+            len: [0; N],
+            col: [[0; N]; N],
+            val: [[0.0; N]; N],
+        };
+        let fs = f.as_slice();
+        for j in 0..N {
+            for i in 0..N {
+                let v = fs[j * N + i];
+                if v != 0.0 {
+                    let k = s.len[i];
+                    s.col[i][k] = j;
+                    s.val[i][k] = v * dt_s;
+                    s.len[i] = k + 1;
+                }
+            }
+        }
+        s
     }
-    out
+
+    fn row(&self, i: usize) -> impl Iterator<Item = (usize, f64)> + '_ {
+        self.col[i][..self.len[i]]
+            .iter()
+            .copied()
+            .zip(self.val[i][..self.len[i]].iter().copied())
+    }
+
+    /// (F Δt) M, both column-major: row i of the product accumulates v · row j of M.
+    pub(crate) fn mul(&self, m: &Matrix) -> Matrix {
+        let ms = m.as_slice();
+        let mut out = Matrix::zeros();
+        let os = out.as_mut_slice();
+        for i in 0..N {
+            let mut acc = [0.0; N];
+            for (j, v) in self.row(i) {
+                for (c, a) in acc.iter_mut().enumerate() {
+                    *a += v * ms[c * N + j];
+                }
+            }
+            for (c, a) in acc.iter().enumerate() {
+                os[c * N + i] = *a;
+            }
+        }
+        out
+    }
+
+    /// M (F Δt)ᵀ: column i gathers v · column j of M over row i's nonzeros.
+    pub(crate) fn mul_transposed_right(&self, m: &Matrix) -> Matrix {
+        let ms = m.as_slice();
+        let mut out = Matrix::zeros();
+        let os = out.as_mut_slice();
+        for i in 0..N {
+            let dst = &mut os[i * N..(i + 1) * N];
+            for (j, v) in self.row(i) {
+                for (d, x) in dst.iter_mut().zip(&ms[j * N..(j + 1) * N]) {
+                    *d += x * v;
+                }
+            }
+        }
+        out
+    }
+
+    pub(crate) fn mul_vec(&self, x: &Vector) -> Vector {
+        let mut out = Vector::zeros();
+        for i in 0..N {
+            let mut acc = 0.0;
+            for (j, v) in self.row(i) {
+                acc += v * x[j];
+            }
+            out[i] = acc;
+        }
+        out
+    }
+}
+
+/// P ← Φ P Φᵀ for Φ = I + F Δt (Δt inside `fs`): P + (FP + (FP)ᵀ) + (FP)Fᵀ (Groves eq. 3.46
+/// expanded), each entry summed in that grouping.
+pub(crate) fn phi_p_phit(p: &mut Matrix, fs: &SparseRows) {
+    let fp = fs.mul(p);
+    let fpft = fs.mul_transposed_right(&fp);
+    let (fps, fpfts) = (fp.as_slice(), fpft.as_slice());
+    let ps = p.as_mut_slice();
+    for c in 0..N {
+        for r in 0..N {
+            let k = c * N + r;
+            ps[k] += (fps[k] + fps[r * N + c]) + fpfts[k];
+        }
+    }
+}
+
+/// P ← (P − (k phᵀ + ph kᵀ)) + (k kᵀ) s, entry by entry in the grouping of the dense
+/// expression (outer products are exact single products), without its four N×N temporaries.
+pub(crate) fn joseph_in_place(p: &mut Matrix, k: &Vector, ph: &Vector, s: f64) {
+    let ps = p.as_mut_slice();
+    for c in 0..N {
+        for r in 0..N {
+            let pk = &mut ps[c * N + r];
+            *pk = (*pk - (k[r] * ph[c] + ph[r] * k[c])) + (k[r] * k[c]) * s;
+        }
+    }
 }
 
 fn fill3(m: &mut Row, at: usize, v: &nalgebra::RowVector3<f64>) {
@@ -358,29 +454,15 @@ impl Ekf {
         // Φ = I + F Δt with F sparse (~60 of N² entries): Φ P Φᵀ = P + Δt(FP + (FP)ᵀ) + Δt² (FP)Fᵀ
         // costs a tenth of the dense triple product, identical to rounding.
         let dt = a.dt_s;
-        let nz: Vec<(usize, usize, f64)> = (0..N)
-            .flat_map(|j| (0..N).map(move |i| (i, j)))
-            .filter(|&(i, j)| f[(i, j)] != 0.0)
-            .map(|(i, j)| (i, j, f[(i, j)] * dt))
-            .collect();
-        let fp = sparse_mul(&nz, &self.p);
-        let mut fpft = Matrix::zeros();
-        for &(i, j, v) in &nz {
-            // (FP)Fᵀ: column i gathers v · column j of FP.
-            let col = fp.column(j) * v;
-            let mut dst = fpft.column_mut(i);
-            dst += col;
-        }
-        self.p += fp + fp.transpose() + fpft;
+        let fs = SparseRows::scaled(&f, dt);
+        phi_p_phit(&mut self.p, &fs);
         let q = self.noise.discrete(dt, MAX_FILTER_WHEELS);
         for (i, qi) in q.iter().enumerate() {
             self.p[(i, i)] += qi;
         }
         symmetrize(&mut self.p);
-        let fx = sparse_mul_vec(&nz, &self.x);
-        self.x += fx;
-        let fphi = sparse_mul(&nz, &self.phi_epoch);
-        self.phi_epoch += fphi;
+        self.x += fs.mul_vec(&self.x);
+        self.phi_epoch += fs.mul(&self.phi_epoch);
         self.prop = PropAccum::default();
         self.stats.propagations += 1;
     }
@@ -434,9 +516,7 @@ impl Ekf {
         let k = ph / s;
         let nu = r.y - (r.h * self.x)[0];
         self.x += k * nu;
-        // P − k phᵀ − ph kᵀ + s k kᵀ
-        self.p -= k * ph.transpose() + ph * k.transpose();
-        self.p += k * k.transpose() * s;
+        joseph_in_place(&mut self.p, &k, &ph, s);
         symmetrize(&mut self.p);
     }
 

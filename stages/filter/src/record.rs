@@ -67,8 +67,29 @@ const PACKED: usize = N * (N + 1) / 2;
 /// Number of f64 in the binary form of a record (covariances packed symmetric).
 pub const RECORD_F64S: usize = 2 + 16 + N + 2 * PACKED + N * N;
 
-fn packed(m: &Matrix) -> impl Iterator<Item = f64> + '_ {
-    (0..N).flat_map(move |j| (0..=j).map(move |i| m[(i, j)]))
+/// Writes little-endian f64 words into a byte slice, in order.
+struct WordWriter<'a> {
+    out: std::slice::ChunksExactMut<'a, u8>,
+}
+
+impl WordWriter<'_> {
+    fn put(&mut self, w: f64) {
+        if let Some(c) = self.out.next() {
+            c.copy_from_slice(&w.to_le_bytes());
+        }
+    }
+    fn put_all(&mut self, ws: &[f64]) {
+        for &w in ws {
+            self.put(w);
+        }
+    }
+    /// Upper triangle, column by column.
+    fn put_packed(&mut self, m: &Matrix) {
+        let ms = m.as_slice();
+        for j in 0..N {
+            self.put_all(&ms[j * N..j * N + j + 1]);
+        }
+    }
 }
 
 fn unpack(w: &[f64]) -> Matrix {
@@ -85,31 +106,22 @@ fn unpack(w: &[f64]) -> Matrix {
 }
 
 impl EpochRecord {
-    /// Little-endian f64 words, fixed length [`RECORD_F64S`] (spill files).
+    /// Appends the little-endian f64 words, fixed length [`RECORD_F64S`] (spill files,
+    /// wire payloads): head, C_b^n, x̂, P_{k|k} and P_{k|k−1} packed, Φ column-major.
     pub fn encode(&self, out: &mut Vec<u8>) {
+        let at = out.len();
+        out.resize(at + RECORD_F64S * 8, 0);
         let n = &self.nav;
-        let head = [
-            self.t_s,
-            self.distance_m,
-            n.t_s,
-            n.lat_rad,
-            n.lon_rad,
-            n.h_m,
-            n.v_ned_mps[0],
-            n.v_ned_mps[1],
-            n.v_ned_mps[2],
-        ];
-        let words = head
-            .iter()
-            .chain(n.c_bn.iter())
-            .chain(self.correction.iter())
-            .copied()
-            .chain(packed(&self.p_post))
-            .chain(packed(&self.p_pred))
-            .chain(self.phi.iter().copied());
-        for w in words {
-            out.extend_from_slice(&w.to_le_bytes());
-        }
+        let mut w = WordWriter {
+            out: out[at..].chunks_exact_mut(8),
+        };
+        w.put_all(&[self.t_s, self.distance_m, n.t_s, n.lat_rad, n.lon_rad, n.h_m]);
+        w.put_all(&n.v_ned_mps);
+        w.put_all(&n.c_bn);
+        w.put_all(self.correction.as_slice());
+        w.put_packed(&self.p_post);
+        w.put_packed(&self.p_pred);
+        w.put_all(self.phi.as_slice());
     }
 
     /// Inverse of [`EpochRecord::encode`]; `None` on a wrong length.
@@ -151,6 +163,45 @@ impl EpochRecord {
         })
     }
 
+    /// [`EpochRecord::trajectory_row`] of an encoded record, reading only the words it
+    /// needs (the forward row of a stage that passes the bytes on); `None` on a wrong length.
+    pub fn encoded_trajectory_row(bytes: &[u8]) -> Option<TrajectoryRow> {
+        if bytes.len() != RECORD_F64S * 8 {
+            return None;
+        }
+        let word = |at: usize| {
+            let mut b = [0u8; 8];
+            b.copy_from_slice(&bytes[at * 8..at * 8 + 8]);
+            f64::from_le_bytes(b)
+        };
+        let mut c_bn = [0.0; 9];
+        for (i, c) in c_bn.iter_mut().enumerate() {
+            *c = word(9 + i);
+        }
+        let nav = NavSnapshot {
+            t_s: word(2),
+            lat_rad: word(3),
+            lon_rad: word(4),
+            h_m: word(5),
+            v_ned_mps: [word(6), word(7), word(8)],
+            c_bn,
+        };
+        // P_{k|k} packed after the head (18 words) and x̂; (j, j) is word j(j+1)/2 + j of it.
+        let diag = |j: usize| word(18 + N + j * (j + 1) / 2 + j);
+        let var = [diag(POS), diag(POS + 1), diag(POS + 2)];
+        Some(trajectory_row_from_variances(&nav, word(1), &var))
+    }
+
+    /// The time of an encoded record (its first word); `None` on a wrong length.
+    pub fn encoded_t_s(bytes: &[u8]) -> Option<f64> {
+        if bytes.len() != RECORD_F64S * 8 {
+            return None;
+        }
+        let mut b = [0u8; 8];
+        b.copy_from_slice(&bytes[..8]);
+        Some(f64::from_le_bytes(b))
+    }
+
     /// The trajectory row of this epoch with σ from `p_post`.
     pub fn trajectory_row(&self) -> TrajectoryRow {
         trajectory_row(&self.nav, self.distance_m, &self.p_post)
@@ -159,6 +210,12 @@ impl EpochRecord {
 
 /// A trajectory row of `nav` with 1σ position from `p` (degrees in the output, FORMATS.md).
 pub fn trajectory_row(nav: &NavSnapshot, distance_m: f64, p: &Matrix) -> TrajectoryRow {
+    let var = [p[(POS, POS)], p[(POS + 1, POS + 1)], p[(POS + 2, POS + 2)]];
+    trajectory_row_from_variances(nav, distance_m, &var)
+}
+
+/// [`trajectory_row`] from the N, E, D position variances (m²).
+fn trajectory_row_from_variances(nav: &NavSnapshot, distance_m: f64, var: &[f64; 3]) -> TrajectoryRow {
     let (roll, pitch, heading) = euler_from_dcm(&Matrix3::from_column_slice(&nav.c_bn));
     TrajectoryRow {
         t: nav.t_s,
@@ -172,9 +229,9 @@ pub fn trajectory_row(nav: &NavSnapshot, distance_m: f64, p: &Matrix) -> Traject
         roll: roll.to_degrees(),
         pitch: pitch.to_degrees(),
         heading: wrap_deg_360(heading.to_degrees()),
-        std_n: p[(POS, POS)].max(0.0).sqrt(),
-        std_e: p[(POS + 1, POS + 1)].max(0.0).sqrt(),
-        std_d: p[(POS + 2, POS + 2)].max(0.0).sqrt(),
+        std_n: var[0].max(0.0).sqrt(),
+        std_e: var[1].max(0.0).sqrt(),
+        std_d: var[2].max(0.0).sqrt(),
     }
 }
 

@@ -541,3 +541,150 @@ fn a_bad_imu_value_is_an_error_naming_file_line_and_field() {
         .to_string();
     assert!(e.ends_with("imu.csv:6: field 'gx': not a number: 'abc'"), "{e}");
 }
+
+/// The pre-issue-7 propagation, kept as the reference the sparse rows must match bit for bit:
+/// nonzeros as (row, column, value) in column-major order, products accumulated per entry.
+fn reference_phi_p_phit(f: &Matrix, dt: f64, p: &Matrix) -> Matrix {
+    let nz: Vec<(usize, usize, f64)> = (0..N)
+        .flat_map(|j| (0..N).map(move |i| (i, j)))
+        .filter(|&(i, j)| f[(i, j)] != 0.0)
+        .map(|(i, j)| (i, j, f[(i, j)] * dt))
+        .collect();
+    let mut fp = Matrix::zeros();
+    for &(i, j, v) in &nz {
+        for c in 0..N {
+            fp[(i, c)] += v * p[(j, c)];
+        }
+    }
+    let mut fpft = Matrix::zeros();
+    for &(i, j, v) in &nz {
+        let col = fp.column(j) * v;
+        let mut dst = fpft.column_mut(i);
+        dst += col;
+    }
+    p + (fp + fp.transpose() + fpft)
+}
+
+/// A dense, exactly symmetric, positive definite P with entries of many magnitudes.
+fn busy_covariance(seed: u64) -> Matrix {
+    let mut s = seed;
+    let mut next = || {
+        s = s
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        ((s >> 11) as f64 / (1u64 << 53) as f64) - 0.5
+    };
+    let a = Matrix::from_fn(|i, _| next() * 10f64.powi(-(i as i32 % 7)));
+    let mut p = a * a.transpose() + Matrix::identity() * 1e-9;
+    symmetrize(&mut p);
+    p
+}
+
+#[test]
+fn sparse_propagation_is_bit_identical_to_the_reference_product() {
+    let nav = moving_state();
+    let lin = crate::model::Linearization {
+        lat_rad: nav.lat_rad,
+        h_m: nav.h_m,
+        v_ned_mps: nav.v_ned_mps,
+        f_ned_mps2: Vector3::new(0.4, -0.2, -9.8),
+        c_bn: nav.c_bn,
+    };
+    let bias = crate::model::BiasModel {
+        gyro_tau_s: 300.0,
+        accel_tau_s: 300.0,
+    };
+    let f = crate::model::system_matrix(&lin, &bias);
+    for (seed, dt) in [(1u64, 0.01), (2, 0.0025), (3, 0.1)] {
+        let p0 = busy_covariance(seed);
+        let want = reference_phi_p_phit(&f, dt, &p0);
+        let fs = crate::ekf::SparseRows::scaled(&f, dt);
+        let mut got = p0;
+        crate::ekf::phi_p_phit(&mut got, &fs);
+        for k in 0..N * N {
+            assert_eq!(
+                got.as_slice()[k].to_bits(),
+                want.as_slice()[k].to_bits(),
+                "entry {k}"
+            );
+        }
+        // Φ x and Φ Φ_epoch use the same rows: compare with the dense I + F Δt.
+        let phi = crate::model::transition(&f, dt);
+        let x = p0.column(3).into_owned();
+        let fx = fs.mul_vec(&x);
+        assert!((x + fx - phi * x).amax() <= 1e-14 * x.amax());
+        let m = fs.mul(&p0);
+        assert!((p0 + m - phi * p0).amax() <= 1e-14 * p0.amax());
+    }
+}
+
+/// The record layout as first written (iterator form), the reference for `encode`.
+fn reference_encode(r: &EpochRecord) -> Vec<u8> {
+    let n = &r.nav;
+    let packed = |m: &Matrix| -> Vec<f64> { (0..N).flat_map(|j| (0..=j).map(move |i| m[(i, j)])).collect() };
+    let mut words = vec![r.t_s, r.distance_m, n.t_s, n.lat_rad, n.lon_rad, n.h_m];
+    words.extend(n.v_ned_mps);
+    words.extend(n.c_bn);
+    words.extend(r.correction.iter());
+    words.extend(packed(&r.p_post));
+    words.extend(packed(&r.p_pred));
+    words.extend(r.phi.iter());
+    words.iter().flat_map(|w| w.to_le_bytes()).collect()
+}
+
+#[test]
+fn record_bytes_keep_the_original_layout() {
+    let mut nav = moving_state();
+    let mut ekf = Ekf::new(FilterConfig::default(), &run_config(), &nav).unwrap();
+    idle(&mut ekf, &mut nav, 0.1);
+    ekf.update_nhc(&nav);
+    let c = ekf.feedback();
+    let mut rec = ekf.close_epoch(&nav.corrected(&c));
+    rec.p_post = busy_covariance(7);
+    rec.p_pred = busy_covariance(8);
+    rec.correction = busy_covariance(9).column(2).into_owned();
+    let mut bytes = vec![0xAB];
+    rec.encode(&mut bytes);
+    assert_eq!(bytes[0], 0xAB, "encode appends");
+    assert_eq!(&bytes[1..], &reference_encode(&rec)[..]);
+    assert_eq!(EpochRecord::encoded_t_s(&bytes[1..]), Some(rec.t_s));
+    assert_eq!(EpochRecord::encoded_t_s(&bytes), None);
+    assert_eq!(
+        EpochRecord::encoded_trajectory_row(&bytes[1..]),
+        Some(rec.trajectory_row())
+    );
+    assert_eq!(EpochRecord::encoded_trajectory_row(&bytes), None);
+    assert_eq!(EpochRecord::decode(&bytes[1..]), Some(rec));
+}
+
+#[test]
+fn in_place_joseph_update_is_bit_identical_to_the_matrix_expression() {
+    let p0 = busy_covariance(11);
+    let mut h = Row::zeros();
+    h[VEL] = -0.7;
+    h[ATT + 2] = 0.3;
+    h[ODO] = 1.4;
+    let ph = p0 * h.transpose();
+    let s = (h * ph)[0] + 0.01;
+    let k = ph / s;
+    let mut want = p0;
+    want -= k * ph.transpose() + ph * k.transpose();
+    want += k * k.transpose() * s;
+    let mut got = p0;
+    crate::ekf::joseph_in_place(&mut got, &k, &ph, s);
+    for i in 0..N * N {
+        assert_eq!(
+            got.as_slice()[i].to_bits(),
+            want.as_slice()[i].to_bits(),
+            "entry {i}"
+        );
+    }
+    // The update shrinks the variance along h: hPhᵀ falls from s − r to (s − r) r / s.
+    let before = (h * p0 * h.transpose())[0];
+    let after = (h * got * h.transpose())[0];
+    assert!(
+        (after - before * 0.01 / s).abs() <= 1e-12 * before,
+        "{after} vs {}",
+        before * 0.01 / s
+    );
+}

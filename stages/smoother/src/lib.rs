@@ -215,15 +215,7 @@ impl Smoother {
         rec: EpochRecord,
         out: &mut dyn FnMut(TrajectoryRow),
     ) -> Result<(), SmootherError> {
-        if let Some(t) = self.last_t_s {
-            if rec.t_s.is_nan() || rec.t_s <= t {
-                return Err(SmootherError::Order(format!(
-                    "record at t={} after t={t}: records must be time-ordered",
-                    rec.t_s
-                )));
-            }
-        }
-        self.last_t_s = Some(rec.t_s);
+        self.check_order(rec.t_s)?;
         match self.cfg.mode {
             SmootherMode::FixedLag => {
                 if let Some(prev) = self.window.back() {
@@ -240,6 +232,45 @@ impl Smoother {
                 }
             }
         }
+        Ok(())
+    }
+
+    /// [`Smoother::push`] of a record in its [`EpochRecord::encode`] form (as the stage
+    /// receives it): `full` and `agm-segment` spill the bytes as they are, with no decode
+    /// and re-encode per epoch; `fixed-lag` decodes. Wrong length: `Corrupt`.
+    pub fn push_encoded(
+        &mut self,
+        bytes: &[u8],
+        out: &mut dyn FnMut(TrajectoryRow),
+    ) -> Result<(), SmootherError> {
+        let bad = || {
+            SmootherError::Corrupt(format!(
+                "record of {} bytes, want {}",
+                bytes.len(),
+                RECORD_F64S * 8
+            ))
+        };
+        if self.cfg.mode == SmootherMode::FixedLag {
+            return self.push(EpochRecord::decode(bytes).ok_or_else(bad)?, out);
+        }
+        let t_s = EpochRecord::encoded_t_s(bytes).ok_or_else(bad)?;
+        self.check_order(t_s)?;
+        if let Some(s) = self.records.as_mut() {
+            s.push(bytes)?;
+        }
+        Ok(())
+    }
+
+    /// Refuses a record not later than the previous one; remembers its time.
+    fn check_order(&mut self, t_s: f64) -> Result<(), SmootherError> {
+        if let Some(t) = self.last_t_s {
+            if t_s.is_nan() || t_s <= t {
+                return Err(SmootherError::Order(format!(
+                    "record at t={t_s} after t={t}: records must be time-ordered"
+                )));
+            }
+        }
+        self.last_t_s = Some(t_s);
         Ok(())
     }
 

@@ -454,3 +454,117 @@ fn finish_with_progress_reports_both_passes_to_the_total_and_publishes_the_same_
     // Reports are throttled: two phase starts, one per 256 steps, the end.
     assert_eq!(seen.len(), 2 + 1200 / 256 + 1);
 }
+
+#[test]
+fn encoded_records_give_the_same_rows_as_decoded_ones_in_every_mode() {
+    let run = linear_run(40, 5);
+    for mode in [
+        SmootherMode::Full,
+        SmootherMode::AgmSegment,
+        SmootherMode::FixedLag,
+    ] {
+        let cfg = SmootherConfig {
+            mode,
+            lag_s: 1.0,
+            spill_dir: Some(tempfile_dir()),
+            read_block_records: 4,
+            ..Default::default()
+        };
+        let want = collect(&mut Smoother::new(cfg.clone()).unwrap(), &run.records, Some(7));
+        let mut sm = Smoother::new(cfg).unwrap();
+        let mut got = Vec::new();
+        for (i, r) in run.records.iter().enumerate() {
+            let mut bytes = Vec::new();
+            r.encode(&mut bytes);
+            sm.push_encoded(&bytes, &mut |row| got.push(row)).unwrap();
+            if (i + 1) % 7 == 0 {
+                sm.mark_reference(&mut |row| got.push(row)).unwrap();
+            }
+        }
+        sm.finish(&mut |row| got.push(row)).unwrap();
+        assert_eq!(got, want, "{mode:?}");
+        assert_eq!(got.len(), 40, "{mode:?}");
+    }
+}
+
+#[test]
+fn encoded_records_of_the_wrong_size_or_order_are_refused() {
+    let run = linear_run(3, 1);
+    let mut sm = Smoother::new(SmootherConfig::default()).unwrap();
+    let mut b1 = Vec::new();
+    run.records[1].encode(&mut b1);
+    let mut b0 = Vec::new();
+    run.records[0].encode(&mut b0);
+    sm.push_encoded(&b1, &mut |_| {}).unwrap();
+    let e = sm.push_encoded(&b1[..8], &mut |_| {}).unwrap_err();
+    assert_eq!(
+        e.to_string(),
+        format!("smoother: spill file: record of 8 bytes, want {}", b1.len())
+    );
+    let e = sm.push_encoded(&b0, &mut |_| {}).unwrap_err();
+    assert_eq!(
+        e.to_string(),
+        "smoother: record at t=0 after t=1: records must be time-ordered"
+    );
+    assert_eq!(sm.pending(), 1);
+}
+
+#[test]
+fn cholesky_solve_is_bit_identical_to_nalgebra() {
+    use pignav_filter::state::{Matrix, N};
+    let mut s = 17u64;
+    let mut next = || {
+        s = s
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        ((s >> 11) as f64 / (1u64 << 53) as f64) - 0.5
+    };
+    for trial in 0..20 {
+        // SPD with entries over many magnitudes, as P_{k+1|k} has.
+        let a = Matrix::from_fn(|i, _| next() * 10f64.powi(-((i + trial) as i32 % 9)));
+        let p = a * a.transpose() + Matrix::identity() * 1e-12;
+        let b = Matrix::from_fn(|_, _| next());
+        let ch = p.cholesky().expect("SPD");
+        let want = ch.solve(&b);
+        let got = crate::rts::cholesky_solve(ch.l_dirty(), &b);
+        for k in 0..N * N {
+            assert_eq!(
+                got.as_slice()[k].to_bits(),
+                want.as_slice()[k].to_bits(),
+                "trial {trial} entry {k}"
+            );
+        }
+        // And it is a solve: P X = B.
+        assert!(
+            (p * got - b).amax() <= 1e-10 * p.amax() * got.amax(),
+            "trial {trial}"
+        );
+    }
+}
+
+#[test]
+fn matmul_is_bit_identical_to_nalgebra() {
+    use pignav_filter::state::{Matrix, N};
+    let mut s = 29u64;
+    let mut next = || {
+        s = s
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        ((s >> 11) as f64 / (1u64 << 53) as f64) - 0.5
+    };
+    for trial in 0..10 {
+        let a = Matrix::from_fn(|i, j| next() * 10f64.powi(-(((i + j + trial) % 11) as i32)));
+        let mut b = Matrix::from_fn(|_, _| next());
+        b[(3, 4)] = 0.0;
+        b[(0, 2)] = -0.0;
+        let want = a * b;
+        let got = crate::rts::matmul(&a, &b);
+        for k in 0..N * N {
+            assert_eq!(
+                got.as_slice()[k].to_bits(),
+                want.as_slice()[k].to_bits(),
+                "trial {trial} entry {k}"
+            );
+        }
+    }
+}
