@@ -42,11 +42,10 @@ pub fn pitch_heading_from_dcm(c_bn: &Matrix3<f64>) -> (f64, f64) {
     (pitch, heading)
 }
 
-/// Exact rotation matrix of a rotation vector (Rodrigues). Groves eq. 2.37.
-pub fn dcm_from_rotation_vector(phi: &Vector3<f64>) -> Matrix3<f64> {
-    let a2 = phi.norm_squared();
+/// sin(a)/a and (1 − cos a)/a² of the Rodrigues formula for |φ|² = `a2` (Groves eq. 2.37).
+fn rodrigues_coefficients(a2: f64) -> (f64, f64) {
     // Series below 1e-8 rad² keeps full precision where sin(a)/a loses it.
-    let (f1, f2) = if a2 < 1e-8 {
+    if a2 < 1e-8 {
         (
             1.0 - a2 / 6.0 + a2 * a2 / 120.0,
             0.5 - a2 / 24.0 + a2 * a2 / 720.0,
@@ -54,7 +53,13 @@ pub fn dcm_from_rotation_vector(phi: &Vector3<f64>) -> Matrix3<f64> {
     } else {
         let a = a2.sqrt();
         (a.sin() / a, (1.0 - a.cos()) / a2)
-    };
+    }
+}
+
+/// Exact rotation matrix of a rotation vector (Rodrigues). Groves eq. 2.37.
+pub fn dcm_from_rotation_vector(phi: &Vector3<f64>) -> Matrix3<f64> {
+    let a2 = phi.norm_squared();
+    let (f1, f2) = rodrigues_coefficients(a2);
     // I + f1 [φ×] + f2 [φ×]², with [φ×]² = φφᵀ − |φ|² I (Groves eq. 2.37 / 2.27): nine
     // products instead of a 3×3 matrix product.
     let (x, y, z) = (phi.x, phi.y, phi.z);
@@ -129,16 +134,7 @@ mod tests {
             Vector3::new(-2.9, 0.1, 0.4),
             Vector3::zeros(),
         ] {
-            let a2: f64 = phi.norm_squared();
-            let (f1, f2) = if a2 < 1e-8 {
-                (
-                    1.0 - a2 / 6.0 + a2 * a2 / 120.0,
-                    0.5 - a2 / 24.0 + a2 * a2 / 720.0,
-                )
-            } else {
-                let a = a2.sqrt();
-                (a.sin() / a, (1.0 - a.cos()) / a2)
-            };
+            let (f1, f2) = rodrigues_coefficients(phi.norm_squared());
             let s = skew(&phi);
             let reference = Matrix3::identity() + s * f1 + s * s * f2;
             let c = dcm_from_rotation_vector(&phi);

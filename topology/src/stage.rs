@@ -822,26 +822,33 @@ inputs = [{ from = "m.z" }]
         Watermark { header: h }.into()
     }
 
-    #[test]
-    fn epoch_closes_release_the_merge_and_are_forwarded_before_the_next_epoch_exists() {
+    /// Runs the relay `m` of CLOSE_TOPO: `epoch0` is fed on inputs x and y, `epoch1` only
+    /// once m sent something that closes epoch 0, so m must not need epoch 1 to get there.
+    /// Returns the headers m sent and its report.
+    fn relay_closing_epoch_0(
+        epoch0: [Vec<Message>; 2],
+        epoch1: [Vec<Message>; 2],
+    ) -> (Vec<Header>, StageReport) {
         let topo = Topology::parse(CLOSE_TOPO, "t.toml").unwrap();
         let spec = topo.stage("m").unwrap().clone();
         let stop = StopFlag::new();
         let (tx_x, rx_x) = bounded::<Message>(16);
         let (tx_y, rx_y) = bounded::<Message>(16);
         let (tx_z, rx_z) = bounded::<Message>(16);
-        // Epoch 0 on both inputs, each closed; epoch 1 is held back until m has passed
-        // on epoch 0 and its close, so m must not need it to get there.
-        feed(&tx_x, vec![wm(0, 0, 0.2, 0), close(1, 0)]);
-        feed(&tx_y, vec![wm(0, 0, 0.5, 0), close(1, 0)]);
+        let [x0, y0] = epoch0;
+        feed(&tx_x, x0);
+        feed(&tx_y, y0);
         let watcher = std::thread::spawn(move || {
             let mut seen = Vec::new();
+            let mut later = Some(epoch1);
             while let Ok(m) = rx_z.recv_timeout(Duration::from_secs(10)) {
                 let h = *m.header();
-                seen.push((h.epoch, h.origin_t_s, h.is_watermark()));
-                if h.is_epoch_close() {
-                    feed(&tx_x, vec![wm(2, 1, 1.0, 0), wm(3, 0, 0.0, FLAG_EOS)]);
-                    feed(&tx_y, vec![wm(2, 0, 0.0, FLAG_EOS)]);
+                seen.push(h);
+                if h.closes_epoch() {
+                    if let Some([x1, y1]) = later.take() {
+                        feed(&tx_x, x1);
+                        feed(&tx_y, y1);
+                    }
                 }
                 if h.is_eos() {
                     break;
@@ -862,7 +869,25 @@ inputs = [{ from = "m.z" }]
             stop,
         };
         let rep = run_stage(&spec, &mut Relay, subs, pubs, &mut lat, &cfg).unwrap();
-        let seen = watcher.join().unwrap();
+        (watcher.join().unwrap(), rep)
+    }
+
+    #[test]
+    fn epoch_closes_release_the_merge_and_are_forwarded_before_the_next_epoch_exists() {
+        let (sent, rep) = relay_closing_epoch_0(
+            [
+                vec![wm(0, 0, 0.2, 0), close(1, 0)],
+                vec![wm(0, 0, 0.5, 0), close(1, 0)],
+            ],
+            [
+                vec![wm(2, 1, 1.0, 0), wm(3, 0, 0.0, FLAG_EOS)],
+                vec![wm(2, 0, 0.0, FLAG_EOS)],
+            ],
+        );
+        let seen: Vec<_> = sent
+            .iter()
+            .map(|h| (h.epoch, h.origin_t_s, h.is_watermark()))
+            .collect();
         assert_eq!(
             seen,
             vec![
@@ -879,45 +904,18 @@ inputs = [{ from = "m.z" }]
 
     #[test]
     fn a_close_riding_on_the_last_message_is_forwarded_on_the_last_message() {
-        let topo = Topology::parse(CLOSE_TOPO, "t.toml").unwrap();
-        let spec = topo.stage("m").unwrap().clone();
-        let stop = StopFlag::new();
-        let (tx_x, rx_x) = bounded::<Message>(16);
-        let (tx_y, rx_y) = bounded::<Message>(16);
-        let (tx_z, rx_z) = bounded::<Message>(16);
-        // Each input's only message of epoch 0 also closes it; epoch 1 comes only once
-        // m has passed epoch 0 on and closed it.
-        feed(&tx_x, vec![wm(0, 0, 0.2, FLAG_CLOSES_EPOCH)]);
-        feed(&tx_y, vec![wm(0, 0, 0.5, FLAG_CLOSES_EPOCH)]);
-        let watcher = std::thread::spawn(move || {
-            let mut seen = Vec::new();
-            while let Ok(m) = rx_z.recv_timeout(Duration::from_secs(10)) {
-                let h = *m.header();
-                seen.push((h.epoch, h.origin_t_s, h.flags));
-                if h.closes_epoch() {
-                    feed(&tx_x, vec![wm(1, 1, 1.0, 0), wm(2, 0, 0.0, FLAG_EOS)]);
-                    feed(&tx_y, vec![wm(1, 0, 0.0, FLAG_EOS)]);
-                }
-                if h.is_eos() {
-                    break;
-                }
-            }
-            seen
-        });
-        let subs: Vec<Box<dyn Subscriber<Message>>> = vec![
-            Box::new(ChanSubscriber::new("x".into(), rx_x, stop.clone())),
-            Box::new(ChanSubscriber::new("y".into(), rx_y, stop.clone())),
-        ];
-        let pubs: Vec<Box<dyn Publisher<Message>>> = vec![Box::new(
-            crate::transport::chan::ChanPublisher::new("z".into(), vec![tx_z], stop.clone()),
-        )];
-        let mut lat = StageLatency::new("m");
-        let cfg = LoopConfig {
-            idle_tick: Duration::from_millis(10),
-            stop,
-        };
-        let rep = run_stage(&spec, &mut Relay, subs, pubs, &mut lat, &cfg).unwrap();
-        let seen = watcher.join().unwrap();
+        // Each input's only message of epoch 0 also closes it.
+        let (sent, rep) = relay_closing_epoch_0(
+            [
+                vec![wm(0, 0, 0.2, FLAG_CLOSES_EPOCH)],
+                vec![wm(0, 0, 0.5, FLAG_CLOSES_EPOCH)],
+            ],
+            [
+                vec![wm(1, 1, 1.0, 0), wm(2, 0, 0.0, FLAG_EOS)],
+                vec![wm(1, 0, 0.0, FLAG_EOS)],
+            ],
+        );
+        let seen: Vec<_> = sent.iter().map(|h| (h.epoch, h.origin_t_s, h.flags)).collect();
         assert_eq!(
             seen,
             vec![
