@@ -439,14 +439,19 @@ fn freeze_thaw_is_bit_identical() {
     assert_eq!(a.stats(), b.stats());
 }
 
-#[test]
-fn records_round_trip_exactly_through_bytes() {
+/// The record of one closed epoch after 0.1 s of motion and an NHC update.
+fn one_epoch_record() -> EpochRecord {
     let mut nav = moving_state();
     let mut ekf = Ekf::new(FilterConfig::default(), &run_config(), &nav).unwrap();
     idle(&mut ekf, &mut nav, 0.1);
     ekf.update_nhc(&nav);
     let c = ekf.feedback();
-    let rec = ekf.close_epoch(&nav.corrected(&c));
+    ekf.close_epoch(&nav.corrected(&c))
+}
+
+#[test]
+fn records_round_trip_exactly_through_bytes() {
+    let rec = one_epoch_record();
     let mut bytes = Vec::new();
     rec.encode(&mut bytes);
     assert_eq!(bytes.len(), crate::record::RECORD_F64S * 8);
@@ -634,12 +639,7 @@ fn reference_encode(r: &EpochRecord) -> Vec<u8> {
 
 #[test]
 fn record_bytes_keep_the_original_layout() {
-    let mut nav = moving_state();
-    let mut ekf = Ekf::new(FilterConfig::default(), &run_config(), &nav).unwrap();
-    idle(&mut ekf, &mut nav, 0.1);
-    ekf.update_nhc(&nav);
-    let c = ekf.feedback();
-    let mut rec = ekf.close_epoch(&nav.corrected(&c));
+    let mut rec = one_epoch_record();
     rec.p_post = busy_covariance(7);
     rec.p_pred = busy_covariance(8);
     rec.correction = busy_covariance(9).column(2).into_owned();
