@@ -3,7 +3,8 @@
 //! Consumes the filter's per-epoch [`EpochRecord`]s (in time order) and emits smoothed
 //! [`TrajectoryRow`]s in time order, in one of three modes:
 //! - `fixed-lag`: online; an epoch is published once `lag_s` of later data has been seen
-//!   (backward pass over the in-memory window, whose size is lag/epoch records);
+//!   (backward pass over the in-memory window, whose size is lag/epoch records), in blocks
+//!   of `publish_block_s`: one pass publishes every epoch it has the lag for;
 //! - `full`: the whole run backward at [`Smoother::finish`]; records are spilled to a
 //!   temporary file and read back in reverse, so memory does not grow with run length;
 //! - `agm-segment`: each [`Smoother::mark_reference`] (an AGM or the receiver was just used
@@ -59,6 +60,11 @@ pub struct SmootherConfig {
     pub mode: SmootherMode,
     /// Fixed-lag: seconds of later data before an epoch is published.
     pub lag_s: f64,
+    /// Fixed-lag: a backward pass runs once the window spans `lag_s + publish_block_s` and
+    /// publishes every epoch with at least `lag_s` of later data, so a block of epochs
+    /// shares one pass (the pass is memory-bound: 300 gains of 3.5 KB at 30 s). Each epoch
+    /// is published `lag_s` to `lag_s + publish_block_s` after it; 0 = one pass per epoch.
+    pub publish_block_s: f64,
     /// Directory of the spill files (default: the system temporary directory).
     pub spill_dir: Option<PathBuf>,
     /// Records read per block when going backward through a spill file.
@@ -74,6 +80,7 @@ impl Default for SmootherConfig {
         Self {
             mode: SmootherMode::Full,
             lag_s: 30.0,
+            publish_block_s: 1.0,
             spill_dir: None,
             read_block_records: 64,
             fixed_lag_covariance: false,
@@ -160,6 +167,9 @@ pub struct Smoother {
     window: VecDeque<EpochRecord>,
     /// gains[k] = C between window[k] and window[k+1] (one fewer than the window).
     gains: VecDeque<pignav_filter::state::Matrix>,
+    /// Smoothed estimates of the block being published, newest first (kept for its
+    /// capacity).
+    block: Vec<Smoothed>,
     records: Option<Spill>,
     rows: Option<Spill>,
     published: u64,
@@ -168,11 +178,12 @@ pub struct Smoother {
 
 impl Smoother {
     pub fn new(cfg: SmootherConfig) -> Result<Self, SmootherError> {
-        if cfg.mode == SmootherMode::FixedLag && !(cfg.lag_s.is_finite() && cfg.lag_s >= 0.0) {
-            return Err(SmootherError::Config(format!(
-                "lag_s must be ≥ 0, got {}",
-                cfg.lag_s
-            )));
+        if cfg.mode == SmootherMode::FixedLag {
+            for (name, v) in [("lag_s", cfg.lag_s), ("publish_block_s", cfg.publish_block_s)] {
+                if !(v.is_finite() && v >= 0.0) {
+                    return Err(SmootherError::Config(format!("{name} must be ≥ 0, got {v}")));
+                }
+            }
         }
         let (records, rows) = if cfg.mode == SmootherMode::FixedLag {
             (None, None)
@@ -187,6 +198,7 @@ impl Smoother {
             cfg,
             window: VecDeque::new(),
             gains: VecDeque::new(),
+            block: Vec::new(),
             records,
             rows,
             published: 0,
@@ -309,30 +321,51 @@ impl Smoother {
         }
     }
 
-    /// Publishes the window's oldest epochs once the window spans the lag.
+    /// Once the window spans the lag plus a block, one backward pass from the newest
+    /// record publishes (oldest first) every epoch with at least the lag of later data.
     fn publish_lagged(&mut self, out: &mut dyn FnMut(TrajectoryRow)) {
-        while let (Some(front), Some(back)) = (self.window.front(), self.window.back()) {
-            if back.t_s - front.t_s < self.cfg.lag_s || self.window.len() < 2 {
+        let (Some(front), Some(back)) = (self.window.front(), self.window.back()) else {
+            return;
+        };
+        let (t_end, lag) = (back.t_s, self.cfg.lag_s);
+        if t_end - front.t_s < lag + self.cfg.publish_block_s || self.window.len() < 2 {
+            return;
+        }
+        let due = self
+            .window
+            .iter()
+            .take(self.window.len() - 1)
+            .take_while(|r| t_end - r.t_s >= lag)
+            .count();
+        let n = self.window.len();
+        let mut s = Smoothed::terminal(&self.window[n - 1]);
+        let mut published = std::mem::take(&mut self.block);
+        published.clear();
+        for k in (0..n - 1).rev() {
+            let c = &self.gains[k];
+            s.delta = smoothed_delta(c, &self.window[k + 1], &s.delta);
+            if self.cfg.fixed_lag_covariance {
+                s.cov = smoothed_cov(c, &self.window[k], &self.window[k + 1], &s.cov);
+            }
+            if k < due {
+                // Only the published epochs' σ is used: no copy per step of the window.
+                let cov = if self.cfg.fixed_lag_covariance {
+                    s.cov
+                } else {
+                    self.window[k].p_post
+                };
+                published.push(Smoothed { delta: s.delta, cov });
+            }
+        }
+        for s in published.iter().rev() {
+            let Some(rec) = self.window.pop_front() else {
                 break;
-            }
-            let n = self.window.len();
-            let mut s = Smoothed::terminal(&self.window[n - 1]);
-            for k in (0..n - 1).rev() {
-                let c = &self.gains[k];
-                s.delta = smoothed_delta(c, &self.window[k + 1], &s.delta);
-                if self.cfg.fixed_lag_covariance {
-                    s.cov = smoothed_cov(c, &self.window[k], &self.window[k + 1], &s.cov);
-                }
-            }
-            if !self.cfg.fixed_lag_covariance {
-                // Only the published epoch's σ is used: no copy per step of the window.
-                s.cov = self.window[0].p_post;
-            }
-            out(smoothed_row(&self.window[0], &s));
+            };
+            out(smoothed_row(&rec, s));
             self.published += 1;
-            self.window.pop_front();
             self.gains.pop_front();
         }
+        self.block = published;
     }
 
     /// Backward over every spilled record (newest terminal), rows spilled in reverse and

@@ -234,6 +234,7 @@ fn fixed_lag_publishes_after_the_lag_and_converges_to_the_full_smoother() {
         let mut sm = Smoother::new(SmootherConfig {
             mode: SmootherMode::FixedLag,
             lag_s,
+            publish_block_s: 0.0,
             fixed_lag_covariance: true,
             ..Default::default()
         })
@@ -263,6 +264,7 @@ fn fixed_lag_publishes_after_the_lag_and_converges_to_the_full_smoother() {
     let mut lean = Smoother::new(SmootherConfig {
         mode: SmootherMode::FixedLag,
         lag_s: 15.0,
+        publish_block_s: 0.0,
         ..Default::default()
     })
     .unwrap();
@@ -277,6 +279,58 @@ fn fixed_lag_publishes_after_the_lag_and_converges_to_the_full_smoother() {
         long < short,
         "lag 15 s ({long}) should be closer to the full smoother than 2 s ({short})"
     );
+}
+
+#[test]
+fn fixed_lag_blocks_share_one_pass_and_each_row_is_the_full_smoother_of_its_window() {
+    // Epochs 1 s apart, lag 5 s, block 3 s: the first pass runs when epoch 8 arrives (the
+    // window spans 8 s) and publishes epochs 0–3, the ones with ≥ 5 s of later data.
+    let run = linear_run(40, 7);
+    let (lag, block) = (5usize, 3usize);
+    let mut sm = Smoother::new(SmootherConfig {
+        mode: SmootherMode::FixedLag,
+        lag_s: lag as f64,
+        publish_block_s: block as f64,
+        fixed_lag_covariance: true,
+        ..Default::default()
+    })
+    .unwrap();
+    let mut rows = Vec::new();
+    let mut window_end = Vec::new();
+    for (i, r) in run.records.iter().enumerate() {
+        let before = rows.len();
+        sm.push(r.clone(), &mut |row| rows.push(row)).unwrap();
+        window_end.extend(std::iter::repeat_n(i, rows.len() - before));
+        let want = if i < lag + block {
+            0
+        } else {
+            (i - lag - block) / (block + 1) * (block + 1) + block + 1
+        };
+        assert_eq!(rows.len(), want, "published after epoch {i}");
+        assert!(sm.pending() as usize <= lag + block + 1);
+    }
+    sm.finish(&mut |row| rows.push(row)).unwrap();
+    assert_eq!(rows.len(), 40);
+    assert!(rows.windows(2).all(|w| w[0].t < w[1].t));
+    // Every row published online is exactly the full smoother of [k, window end], so it
+    // saw between `lag` and `lag + block` epochs of later data.
+    for (k, &end) in window_end.iter().enumerate() {
+        assert!((lag..=lag + block).contains(&(end - k)), "epoch {k} out at {end}");
+        assert_eq!(rows[k], reference_rows(&run.records[k..=end])[0], "epoch {k}");
+    }
+}
+
+#[test]
+fn fixed_lag_refuses_a_negative_or_nan_block() {
+    for v in [-1.0, f64::NAN, f64::INFINITY] {
+        let err = Smoother::new(SmootherConfig {
+            mode: SmootherMode::FixedLag,
+            publish_block_s: v,
+            ..Default::default()
+        })
+        .unwrap_err();
+        assert!(err.to_string().contains("publish_block_s must be ≥ 0"), "{err}");
+    }
 }
 
 #[test]
