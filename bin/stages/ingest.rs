@@ -26,6 +26,8 @@ pub struct IngestStage {
     speed: Option<f64>,
     wall_start: Option<(Instant, f64)>,
     pending: Option<SensorEvent>,
+    /// The epoch being assembled (kept for its capacity).
+    epoch_events: Vec<SensorEvent>,
     wheels: u32,
 }
 
@@ -42,6 +44,7 @@ impl IngestStage {
             speed,
             wall_start: None,
             pending: None,
+            epoch_events: Vec::new(),
             wheels,
         })
     }
@@ -62,33 +65,18 @@ impl IngestStage {
             std::thread::sleep(wait);
         }
     }
-}
-
-impl StageLogic for IngestStage {
-    fn on_message(&mut self, _input: usize, _msg: &Message, _out: &mut Outputs<'_>) -> Result<()> {
-        anyhow::bail!("ingest has no inputs")
-    }
-
-    /// One epoch per call.
-    fn produce(&mut self, out: &mut Outputs<'_>) -> Result<bool> {
-        let Some(first) = self.next_event()? else {
-            return Ok(false);
-        };
-        let t0 = *self.t0_s.get_or_insert(first.t_s());
-        let epoch = epoch_of(first.t_s(), t0, self.epoch_s);
-        self.pace((epoch + 1) as f64 * self.epoch_s + t0);
-        out.mark_arrival();
+    /// Publishes one epoch's events (in file order) as batches, then its watermarks and
+    /// close.
+    fn release(&mut self, epoch: u64, events: &mut Vec<SensorEvent>, out: &mut Outputs<'_>) -> Result<()> {
         let now = mono_now_ns();
         let header = |t: f64| Header::new(epoch, t, now);
-        let mut imu = ImuBatch::empty(header(first.t_s()));
-        let mut odo = OdometerBatch::empty(header(first.t_s()), self.wheels);
-        let mut last_t = first.t_s();
-        let mut event = Some(first);
-        while let Some(e) = event.take() {
-            if epoch_of(e.t_s(), t0, self.epoch_s) != epoch {
-                self.pending = Some(e);
-                break;
-            }
+        let Some(first_t) = events.first().map(SensorEvent::t_s) else {
+            return Ok(());
+        };
+        let mut imu = ImuBatch::empty(header(first_t));
+        let mut odo = OdometerBatch::empty(header(first_t), self.wheels);
+        let mut last_t = first_t;
+        for e in events.drain(..) {
             last_t = e.t_s();
             match e {
                 SensorEvent::Imu(inc) => {
@@ -110,7 +98,6 @@ impl StageLogic for IngestStage {
                     out.send(AGM, wire)?;
                 }
             }
-            event = self.next_event()?;
         }
         let end = header(last_t);
         // An epoch without IMU samples (a dropout, or the IMU file ended first) still
@@ -132,6 +119,41 @@ impl StageLogic for IngestStage {
         if self.pending.is_some() {
             out.close_epoch(epoch)?;
         }
+        Ok(())
+    }
+}
+
+impl StageLogic for IngestStage {
+    fn on_message(&mut self, _input: usize, _msg: &Message, _out: &mut Outputs<'_>) -> Result<()> {
+        anyhow::bail!("ingest has no inputs")
+    }
+
+    /// One epoch per call. The epoch's rows are read and parsed before the pacing sleep,
+    /// as a live recorder has them when the epoch's last sample arrives: the release then
+    /// only builds and publishes batches (at real time parsing after the sleep put ~0.3 ms
+    /// on every epoch's end-to-end age).
+    fn produce(&mut self, out: &mut Outputs<'_>) -> Result<bool> {
+        let Some(first) = self.next_event()? else {
+            return Ok(false);
+        };
+        let t0 = *self.t0_s.get_or_insert(first.t_s());
+        let epoch = epoch_of(first.t_s(), t0, self.epoch_s);
+        let mut events = std::mem::take(&mut self.epoch_events);
+        events.clear();
+        let mut event = Some(first);
+        while let Some(e) = event.take() {
+            if epoch_of(e.t_s(), t0, self.epoch_s) != epoch {
+                self.pending = Some(e);
+                break;
+            }
+            events.push(e);
+            event = self.next_event()?;
+        }
+        self.pace((epoch + 1) as f64 * self.epoch_s + t0);
+        out.mark_arrival();
+        let res = self.release(epoch, &mut events, out);
+        self.epoch_events = events;
+        res?;
         Ok(true)
     }
 
