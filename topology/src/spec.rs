@@ -491,6 +491,15 @@ impl Topology {
             .unwrap_or(1)
     }
 
+    /// Smallest queue any consumer of the output asks for.
+    pub fn min_queue(&self, stage: &str, output: &str) -> usize {
+        self.consumers(stage, output)
+            .iter()
+            .map(|c| c.queue)
+            .min()
+            .unwrap_or(1)
+    }
+
     /// Stages without outputs (their `age` is the end-to-end age).
     pub fn sinks(&self) -> Vec<&str> {
         self.stages

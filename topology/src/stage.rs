@@ -109,7 +109,10 @@ impl Outputs<'_> {
         h.flags &= !(FLAG_EOS | FLAG_CLOSES_EPOCH);
         self.flush_port(port)?;
         if self.feeds_feedback[port] {
-            self.publish(port, m)
+            // The consumer may be blocked on exactly this message (its feedback gate).
+            self.publish(port, m)?;
+            self.ports[port].wake_consumers()?;
+            Ok(())
         } else {
             self.held[port] = Some(m);
             Ok(())
@@ -145,6 +148,15 @@ impl Outputs<'_> {
     fn flush(&mut self) -> anyhow::Result<()> {
         for p in 0..self.ports.len() {
             self.flush_port(p)?;
+        }
+        Ok(())
+    }
+    /// Publishes every held message and wakes the consumers of everything sent: before
+    /// the loop blocks, and at the end.
+    fn flush_and_wake(&mut self) -> anyhow::Result<()> {
+        self.flush()?;
+        for p in self.ports.iter_mut() {
+            p.wake_consumers()?;
         }
         Ok(())
     }
@@ -301,8 +313,18 @@ impl<'a> Loop<'a, '_> {
         }
     }
 
-    /// Waits (sleeping) for the next message of input `i` into its head slot, or its EOS.
-    fn fetch(&mut self, i: usize) -> Result<(), StageError> {
+    /// Takes the next message of input `i` into its head slot, or its EOS; when none is
+    /// queued, flushes and wakes `out`'s consumers, then waits (sleeping). Wake-ups wait
+    /// for this point so that at `--speed max` a stage wakes each consumer once per burst
+    /// of messages rather than once per message.
+    fn fetch(&mut self, i: usize, out: &mut Outputs<'_>) -> Result<(), StageError> {
+        if let Some(m) = self.ins[i].input.sub.try_recv()? {
+            return self.accept(i, m);
+        }
+        out.flush_and_wake().map_err(|e| StageError::Logic {
+            stage: self.stage.clone(),
+            source: e,
+        })?;
         loop {
             if self.cfg.stop.is_stopped() {
                 return Err(TransportError::Shutdown.into());
@@ -519,7 +541,7 @@ pub fn run_stage<'a>(
             }
             out.arrival_ns = mono_now_ns();
             let more = logic.produce(&mut out).map_err(logic_err)?;
-            out.flush().map_err(logic_err)?;
+            out.flush_and_wake().map_err(logic_err)?;
             let t0 = out.arrival_ns;
             out.latency.record_service(mono_now_ns().saturating_sub(t0));
             if !more {
@@ -533,8 +555,7 @@ pub fn run_stage<'a>(
             }
             let cand = lp.forward_min();
             if let Some(i) = lp.undecided_input(cand) {
-                out.flush().map_err(logic_err)?;
-                lp.fetch(i)?;
+                lp.fetch(i, &mut out)?;
                 continue;
             }
             let Some(b) = cand else { break };
@@ -551,7 +572,7 @@ pub fn run_stage<'a>(
         }
         out.final_flag = FLAG_FINAL;
         logic.on_end(&mut out).map_err(logic_err)?;
-        out.flush().map_err(logic_err)?;
+        out.flush_and_wake().map_err(logic_err)?;
     }
     for p in 0..n_out {
         let mut eos = Message::marker(spec.outputs[p].ty, Default::default());
@@ -559,6 +580,7 @@ pub fn run_stage<'a>(
         eos.header_mut().flags = FLAG_EOS;
         out.next_seq[p] += 1;
         out.ports[p].publish(&eos)?;
+        out.ports[p].wake_consumers()?;
     }
     // Drain feedback to its EOS so its producer never blocks on a gone consumer.
     for i in 0..lp.ins.len() {
@@ -570,7 +592,7 @@ pub fn run_stage<'a>(
                 if lp.ins[i].ended {
                     break;
                 }
-                lp.fetch(i)?;
+                lp.fetch(i, &mut out)?;
             }
         }
     }
@@ -626,8 +648,7 @@ fn gate_feedback(
             if epoch < d || reached || lp.ins[j].ended || lp.ins[j].head.is_some() {
                 break;
             }
-            out.flush().map_err(GateError::Logic)?;
-            lp.fetch(j)?;
+            lp.fetch(j, out)?;
         }
     }
     Ok(())
@@ -884,18 +905,16 @@ inputs = [{ from = "m.z" }]
                 vec![wm(2, 0, 0.0, FLAG_EOS)],
             ],
         );
-        let seen: Vec<_> = sent
-            .iter()
-            .map(|h| (h.epoch, h.origin_t_s, h.is_watermark()))
-            .collect();
+        let seen: Vec<_> = sent.iter().map(|h| (h.epoch, h.origin_t_s, h.flags)).collect();
+        // Both closes were queued when the loop looked for the next input, so it had not
+        // waited yet: epoch 0's last message was still held and carries the close.
         assert_eq!(
             seen,
             vec![
-                (0, 0.2, false),
-                (0, 0.5, false),
-                (0, f64::INFINITY, true),
-                (1, 1.0, false),
-                (0, 0.0, false)
+                (0, 0.2, 0),
+                (0, 0.5, FLAG_CLOSES_EPOCH),
+                (1, 1.0, 0),
+                (0, 0.0, FLAG_EOS)
             ],
             "epoch 0 and its close go out before epoch 1 is sent, then epoch 1 and EOS"
         );

@@ -45,12 +45,22 @@ pub trait Publisher<T> {
     fn publish(&mut self, msg: &T) -> Result<(), TransportError>;
     /// Deliveries that did not reach a declared consumer so far.
     fn lost(&self) -> u64;
+    /// Wakes consumers for what was published since the last wake-up. The stage loop calls
+    /// it before it blocks and at the end; a back-end that defers wake-ups must still wake
+    /// its consumers before one of their queues can fill.
+    fn wake_consumers(&mut self) -> Result<(), TransportError> {
+        Ok(())
+    }
 }
 
 /// Receiving side of one input.
 pub trait Subscriber<T> {
     /// The next message, waiting (without spinning) at most `timeout`.
     fn recv_timeout(&mut self, timeout: Duration) -> Result<Option<T>, TransportError>;
+    /// The next message if one is queued, without waiting.
+    fn try_recv(&mut self) -> Result<Option<T>, TransportError> {
+        self.recv_timeout(Duration::ZERO)
+    }
     /// Called by the stage loop when it has been idle for a while; the iceoryx2
     /// back-end re-announces readiness so a restarted producer can finish its handshake.
     fn on_idle(&mut self) {}
@@ -162,6 +172,18 @@ pub mod chan {
                 Err(RecvTimeoutError::Disconnected) => Err(TransportError::Disconnected(self.name.clone())),
             }
         }
+        fn try_recv(&mut self) -> Result<Option<T>, TransportError> {
+            if self.stop.is_stopped() {
+                return Err(TransportError::Shutdown);
+            }
+            match self.rx.try_recv() {
+                Ok(m) => Ok(Some(m)),
+                Err(crossbeam_channel::TryRecvError::Empty) => Ok(None),
+                Err(crossbeam_channel::TryRecvError::Disconnected) => {
+                    Err(TransportError::Disconnected(self.name.clone()))
+                }
+            }
+        }
     }
 }
 
@@ -231,6 +253,8 @@ pub mod ipc {
         pub consumers: usize,
         /// Service-wide maximum subscriber buffer.
         pub max_queue: usize,
+        /// Smallest consumer queue (bounds how long wake-ups may be deferred).
+        pub min_queue: usize,
     }
 
     impl EdgeParams {
@@ -243,6 +267,7 @@ pub mod ipc {
                 ty,
                 consumers: topo.consumers(stage, output).len(),
                 max_queue: topo.max_queue(stage, output),
+                min_queue: topo.min_queue(stage, output),
             })
         }
         fn label(&self) -> String {
@@ -309,6 +334,10 @@ pub mod ipc {
         ready: Listener<Ipc>,
         ready_ids: BTreeSet<usize>,
         lost: u64,
+        /// Sent since the consumers were last woken.
+        unwoken: usize,
+        /// Wake at least every this many messages: half the smallest consumer queue.
+        wake_every: usize,
     }
 
     impl<W: Wire + ZeroCopySend> IpcPublisher<W> {
@@ -333,6 +362,7 @@ pub mod ipc {
                 .notifier_builder()
                 .create()
                 .map_err(|e| ipc_err(&ename, e))?;
+            let wake_every = (params.min_queue / 2).max(1);
             Ok(IpcPublisher {
                 params,
                 service,
@@ -341,6 +371,8 @@ pub mod ipc {
                 ready,
                 ready_ids: BTreeSet::new(),
                 lost: 0,
+                unwoken: 0,
+                wake_every,
             })
         }
 
@@ -369,13 +401,30 @@ pub mod ipc {
                 .send()
                 .map_err(|e| ipc_err(&self.params.label(), e))?;
             self.lost += self.params.consumers.saturating_sub(recipients) as u64;
-            self.notifier
-                .notify()
-                .map_err(|e| ipc_err(&self.params.label(), e))?;
+            self.unwoken += 1;
+            // A consumer sleeps only on an empty queue that holds nothing sent since its
+            // last wake-up, so waking every half queue means no queue can fill while its
+            // consumer sleeps: the producer never waits for space a sleeper would free.
+            if self.unwoken >= self.wake_every {
+                self.wake_consumers()?;
+            }
             Ok(())
         }
         fn lost(&self) -> u64 {
             self.lost
+        }
+        /// One notification for everything sent since the last: at `--speed max` a stage
+        /// sends several messages per input it handles, and each notification is a system
+        /// call plus, for a sleeping consumer, a wake-up.
+        fn wake_consumers(&mut self) -> Result<(), TransportError> {
+            if self.unwoken == 0 {
+                return Ok(());
+            }
+            self.unwoken = 0;
+            self.notifier
+                .notify()
+                .map_err(|e| ipc_err(&self.params.label(), e))?;
+            Ok(())
         }
     }
 
@@ -440,6 +489,15 @@ pub mod ipc {
             Ok(true)
         }
 
+        /// Notifications waiting at the listener, drained (what a sleeping consumer
+        /// would be woken by).
+        #[cfg(test)]
+        pub(crate) fn pending_wake_ups(&mut self) -> usize {
+            let mut n = 0;
+            let _ = self.listener.try_wait(|_| n += 1);
+            n
+        }
+
         fn try_take(&mut self) -> Result<Option<Box<W>>, TransportError> {
             match self.subscriber.receive().map_err(|e| ipc_err(&self.label, e))? {
                 Some(s) => Ok(Some(Box::new(*s))),
@@ -468,6 +526,9 @@ pub mod ipc {
             }
             self.try_take()
         }
+        fn try_recv(&mut self) -> Result<Option<Box<W>>, TransportError> {
+            self.try_take()
+        }
         fn on_idle(&mut self) {
             let _ = self.try_announce();
         }
@@ -484,10 +545,16 @@ pub mod ipc {
         fn lost(&self) -> u64 {
             self.0.lost()
         }
+        fn wake_consumers(&mut self) -> Result<(), TransportError> {
+            self.0.wake_consumers()
+        }
     }
     impl<W: Wire + ZeroCopySend + WireOf> Subscriber<Message> for Erased<IpcSubscriber<W>> {
         fn recv_timeout(&mut self, timeout: Duration) -> Result<Option<Message>, TransportError> {
             Ok(self.0.recv_timeout(timeout)?.map(WireOf::into_message))
+        }
+        fn try_recv(&mut self) -> Result<Option<Message>, TransportError> {
+            Ok(self.0.try_recv()?.map(WireOf::into_message))
         }
         fn on_idle(&mut self) {
             self.0.on_idle()
@@ -585,5 +652,75 @@ pub mod ipc {
             // start-up only: a short sleep, not a data-path spin
             std::thread::sleep(Duration::from_millis(1));
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::ipc::*;
+    use super::{Publisher, Subscriber};
+    use crate::messages::{Header, MsgType, Watermark};
+
+    fn params(tag: &str, min_queue: usize) -> EdgeParams {
+        EdgeParams {
+            run_id: format!("wake{}{tag}", std::process::id()),
+            stage: "src".into(),
+            output: "out".into(),
+            ty: MsgType::Watermark,
+            consumers: 1,
+            max_queue: min_queue,
+            min_queue,
+        }
+    }
+
+    fn message(seq: u64) -> Watermark {
+        Watermark {
+            header: Header {
+                seq,
+                ..Header::default()
+            },
+        }
+    }
+
+    #[test]
+    fn wake_ups_come_every_half_queue_and_on_request_and_nothing_is_lost() {
+        let node = create_node("wake_test").unwrap();
+        let p = params("a", 8);
+        let mut sub = IpcSubscriber::<Watermark>::create(&node, p.clone(), 0, 8).unwrap();
+        let mut publ = IpcPublisher::<Watermark>::create(&node, p).unwrap();
+        assert!(sub.try_announce().unwrap());
+        let mut seq = 0;
+        let mut send = |n: u64, publ: &mut IpcPublisher<Watermark>| {
+            for _ in 0..n {
+                publ.publish(&message(seq)).unwrap();
+                seq += 1;
+            }
+        };
+        // Queue 8: one notification per 4 messages, none in between.
+        send(3, &mut publ);
+        assert_eq!(sub.pending_wake_ups(), 0);
+        send(1, &mut publ);
+        assert_eq!(sub.pending_wake_ups(), 1);
+        send(2, &mut publ);
+        assert_eq!(sub.pending_wake_ups(), 0);
+        // Before a stage blocks it wakes its consumers for the rest, once.
+        publ.wake_consumers().unwrap();
+        assert_eq!(sub.pending_wake_ups(), 1);
+        publ.wake_consumers().unwrap();
+        assert_eq!(sub.pending_wake_ups(), 0);
+        let got: Vec<u64> = std::iter::from_fn(|| sub.try_recv().unwrap().map(|m| m.header.seq)).collect();
+        assert_eq!(got, (0..6).collect::<Vec<_>>());
+    }
+
+    #[test]
+    fn a_queue_of_one_wakes_on_every_message() {
+        let node = create_node("wake_test_q1").unwrap();
+        let p = params("b", 1);
+        let mut sub = IpcSubscriber::<Watermark>::create(&node, p.clone(), 0, 1).unwrap();
+        let mut publ = IpcPublisher::<Watermark>::create(&node, p).unwrap();
+        assert!(sub.try_announce().unwrap());
+        publ.publish(&message(0)).unwrap();
+        assert_eq!(sub.pending_wake_ups(), 1);
+        assert_eq!(sub.try_recv().unwrap().map(|m| m.header.seq), Some(0));
     }
 }

@@ -165,6 +165,7 @@ pub struct Ekf {
     pub(crate) stats: FilterStats,
     /// χ² gate per group size (index = rows), from `gate_probability`.
     pub(crate) gates: [f64; MAX_GROUP + 1],
+    pub(crate) work: Box<PropagationWork>,
 }
 
 /// Largest update group (rows) with a cached gate.
@@ -183,6 +184,7 @@ pub(crate) fn gate_table(p: f64) -> [f64; MAX_GROUP + 1] {
 /// sums, per entry, the same terms in the same order (from 0.0, ascending column) as the
 /// dense product with its zero terms skipped, so results do not depend on the layout.
 /// Fixed-size, so a propagation allocates nothing.
+#[derive(Debug, Clone)]
 pub(crate) struct SparseRows {
     len: [usize; N],
     col: [[usize; N]; N],
@@ -190,26 +192,37 @@ pub(crate) struct SparseRows {
 }
 
 impl SparseRows {
-    /// The nonzeros of `f`, scaled by `dt_s`.
-    pub(crate) fn scaled(f: &Matrix, dt_s: f64) -> Self {
-        let mut s = Self {
+    fn empty() -> Self {
+        Self {
             len: [0; N],
             col: [[0; N]; N],
             val: [[0.0; N]; N],
-        };
+        }
+    }
+
+    /// The nonzeros of `f`, scaled by `dt_s`.
+    #[cfg(test)]
+    pub(crate) fn scaled(f: &Matrix, dt_s: f64) -> Self {
+        let mut s = Self::empty();
+        s.fill_scaled(f, dt_s);
+        s
+    }
+
+    /// [`SparseRows::scaled`] in place: only the row lengths are reset.
+    fn fill_scaled(&mut self, f: &Matrix, dt_s: f64) {
+        self.len = [0; N];
         let fs = f.as_slice();
         for j in 0..N {
             for i in 0..N {
                 let v = fs[j * N + i];
                 if v != 0.0 {
-                    let k = s.len[i];
-                    s.col[i][k] = j;
-                    s.val[i][k] = v * dt_s;
-                    s.len[i] = k + 1;
+                    let k = self.len[i];
+                    self.col[i][k] = j;
+                    self.val[i][k] = v * dt_s;
+                    self.len[i] = k + 1;
                 }
             }
         }
-        s
     }
 
     fn row(&self, i: usize) -> impl Iterator<Item = (usize, f64)> + '_ {
@@ -220,28 +233,36 @@ impl SparseRows {
     }
 
     /// (F Δt) M, both column-major: row i of the product accumulates v · row j of M.
+    #[cfg(test)]
     pub(crate) fn mul(&self, m: &Matrix) -> Matrix {
-        let ms = m.as_slice();
-        let mut out = Matrix::zeros();
+        let (mut out, mut mt) = (Matrix::zeros(), Matrix::zeros());
+        self.mul_into(m, &mut mt, &mut out);
+        out
+    }
+
+    /// [`SparseRows::mul`] into `out`, through Mᵀ in `mt` so that rows of M are
+    /// contiguous (the same terms in the same order; every entry of `out` is written).
+    fn mul_into(&self, m: &Matrix, mt: &mut Matrix, out: &mut Matrix) {
+        m.transpose_to(mt);
+        let mts = mt.as_slice();
         let os = out.as_mut_slice();
         for i in 0..N {
             let mut acc = [0.0; N];
             for (j, v) in self.row(i) {
-                for (c, a) in acc.iter_mut().enumerate() {
-                    *a += v * ms[c * N + j];
+                for (a, x) in acc.iter_mut().zip(&mts[j * N..(j + 1) * N]) {
+                    *a += v * x;
                 }
             }
             for (c, a) in acc.iter().enumerate() {
                 os[c * N + i] = *a;
             }
         }
-        out
     }
 
-    /// M (F Δt)ᵀ: column i gathers v · column j of M over row i's nonzeros.
-    pub(crate) fn mul_transposed_right(&self, m: &Matrix) -> Matrix {
+    /// M (F Δt)ᵀ into `out`: column i gathers v · column j of M over row i's nonzeros.
+    fn mul_transposed_right_into(&self, m: &Matrix, out: &mut Matrix) {
+        out.fill(0.0);
         let ms = m.as_slice();
-        let mut out = Matrix::zeros();
         let os = out.as_mut_slice();
         for i in 0..N {
             let dst = &mut os[i * N..(i + 1) * N];
@@ -251,7 +272,6 @@ impl SparseRows {
                 }
             }
         }
-        out
     }
 
     pub(crate) fn mul_vec(&self, x: &Vector) -> Vector {
@@ -267,11 +287,45 @@ impl SparseRows {
     }
 }
 
+/// Scratch of one covariance propagation, kept in the filter: at 1 kHz and every 10
+/// samples, building and returning these 3.5–7 KB values by value was 8 % of a replay's
+/// CPU (memmove).
+#[derive(Debug, Clone)]
+pub(crate) struct PropagationWork {
+    fs: SparseRows,
+    scratch: Matrix,
+    fp: Matrix,
+    fpft: Matrix,
+}
+
+impl PropagationWork {
+    pub(crate) fn new() -> Self {
+        Self {
+            fs: SparseRows::empty(),
+            scratch: Matrix::zeros(),
+            fp: Matrix::zeros(),
+            fpft: Matrix::zeros(),
+        }
+    }
+}
+
 /// P ← Φ P Φᵀ for Φ = I + F Δt (Δt inside `fs`): P + (FP + (FP)ᵀ) + (FP)Fᵀ (Groves eq. 3.46
 /// expanded), each entry summed in that grouping.
+#[cfg(test)]
 pub(crate) fn phi_p_phit(p: &mut Matrix, fs: &SparseRows) {
-    let fp = fs.mul(p);
-    let fpft = fs.mul_transposed_right(&fp);
+    let mut w = PropagationWork::new();
+    phi_p_phit_with(p, fs, &mut w.scratch, &mut w.fp, &mut w.fpft);
+}
+
+fn phi_p_phit_with(
+    p: &mut Matrix,
+    fs: &SparseRows,
+    scratch: &mut Matrix,
+    fp: &mut Matrix,
+    fpft: &mut Matrix,
+) {
+    fs.mul_into(p, scratch, fp);
+    fs.mul_transposed_right_into(fp, fpft);
     let (fps, fpfts) = (fp.as_slice(), fpft.as_slice());
     let ps = p.as_mut_slice();
     for c in 0..N {
@@ -357,6 +411,7 @@ impl Ekf {
             distance_m: 0.0,
             stats: FilterStats::default(),
             gates: gate_table(cfg_gate),
+            work: Box::new(PropagationWork::new()),
         })
     }
 
@@ -454,15 +509,18 @@ impl Ekf {
         // Φ = I + F Δt with F sparse (~60 of N² entries): Φ P Φᵀ = P + Δt(FP + (FP)ᵀ) + Δt² (FP)Fᵀ
         // costs a tenth of the dense triple product, identical to rounding.
         let dt = a.dt_s;
-        let fs = SparseRows::scaled(&f, dt);
-        phi_p_phit(&mut self.p, &fs);
+        let w = &mut self.work;
+        w.fs.fill_scaled(&f, dt);
+        phi_p_phit_with(&mut self.p, &w.fs, &mut w.scratch, &mut w.fp, &mut w.fpft);
         let q = self.noise.discrete(dt, MAX_FILTER_WHEELS);
         for (i, qi) in q.iter().enumerate() {
             self.p[(i, i)] += qi;
         }
         symmetrize(&mut self.p);
-        self.x += fs.mul_vec(&self.x);
-        self.phi_epoch += fs.mul(&self.phi_epoch);
+        self.x += w.fs.mul_vec(&self.x);
+        // Φ_epoch ← Φ_epoch + (F Δt) Φ_epoch, the product in `fp` (free again).
+        w.fs.mul_into(&self.phi_epoch, &mut w.scratch, &mut w.fp);
+        self.phi_epoch += w.fp;
         self.prop = PropAccum::default();
         self.stats.propagations += 1;
     }

@@ -98,6 +98,7 @@ impl Ekf {
             distance_m: s.distance_m,
             stats: s.stats,
             gates: crate::ekf::gate_table(s.config.gate_probability),
+            work: Box::new(crate::ekf::PropagationWork::new()),
             cfg: s.config,
         })
     }
