@@ -11,9 +11,9 @@ use pignav_detector::{DetectorConfig, JunctionDetector, JunctionEvent, JunctionK
 use pignav_topology::messages::{Header, JunctionWire};
 use pignav_topology::{Message, Outputs, StageLogic};
 
-const IMU: usize = 0;
-const ODOMETER: usize = 1;
-const NAV: usize = 2;
+const NAV: usize = 0;
+const IMU: usize = 1;
+const ODOMETER: usize = 2;
 const JUNCTIONS: usize = 0;
 
 /// `junction_kind` codes on the wire.

@@ -103,7 +103,7 @@ pub fn mono_now_ns() -> u64 {
 // ---------------------------------------------------------------------------------------
 
 /// Capacity of an [`ImuBatch`].
-pub const IMU_BATCH: usize = 64;
+pub const IMU_BATCH: usize = 128;
 
 /// One IMU increment over (t − dt, t], body FRD.
 #[repr(C)]
@@ -259,7 +259,7 @@ impl AgmWire {
 // ---------------------------------------------------------------------------------------
 
 /// Capacity of a [`NavStateBatch`].
-pub const NAV_BATCH: usize = 64;
+pub const NAV_BATCH: usize = 128;
 
 /// One navigation state plus the bias-compensated specific force and rate over the
 /// increment that produced it (what the filter's Φ and the detector need).

@@ -15,8 +15,10 @@
 //! later), `S` drops by `a`. So nothing is lost to the delay and the result depends only on
 //! the data, never on scheduling. With D = 0 this is the ordinary closed loop.
 //!
-//! Samples are processed only once the detector has classified them (watermark) and the
-//! odometer stream has passed them, so each update sees the same data in every run.
+//! Samples are processed only once the detector has classified them and the `hold_margin_s`
+//! after them (a junction starting within the margin already stops holds) and the odometer
+//! stream has passed them, so each update sees the same data in every run and however the
+//! streams are cut into messages.
 
 use crate::ekf::Ekf;
 use crate::junction::{JunctionSpan, Phase, SegmentTracker};
@@ -248,8 +250,13 @@ impl OnlineFilter {
         Ok(())
     }
 
+    /// The phase of `t_s` depends on every junction starting up to `t_s + hold_margin_s`
+    /// (see [`SegmentTracker::phase`]): waiting for the detector to have classified that far
+    /// makes it independent of how far the detector happened to be (which depended on the
+    /// message batch size).
     fn ready(&self, t_s: f64) -> bool {
-        self.finished_inputs || (t_s <= self.junction_watermark_s && t_s <= self.odometer_frontier_s)
+        self.finished_inputs
+            || (t_s + self.cfg.hold_margin_s <= self.junction_watermark_s && t_s <= self.odometer_frontier_s)
     }
 
     fn drain(&mut self, out: &mut Vec<FilterOutput>) -> Result<(), FilterError> {
