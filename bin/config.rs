@@ -31,6 +31,10 @@ pub struct EngineConfig {
     /// Share of the launcher's static period ([start] static_s) used for levelling; the
     /// rest is zero-velocity updates that make the filter observe the biases.
     pub align_fraction: f64,
+    /// Most IMU samples per message (1 ..= the wire capacity, the default). Results do not
+    /// depend on it (a test cuts the stream into 7-sample messages); fewer samples per
+    /// message only cost wake-ups.
+    pub imu_batch_samples: usize,
 }
 
 impl Default for EngineConfig {
@@ -38,6 +42,7 @@ impl Default for EngineConfig {
         Self {
             epoch_s: 0.1,
             align_fraction: 0.5,
+            imu_batch_samples: pignav_topology::messages::IMU_BATCH,
         }
     }
 }
@@ -69,6 +74,13 @@ impl PignavConfig {
         if !(0.05..=0.95).contains(&cfg.engine.align_fraction) {
             anyhow::bail!(
                 "{}: field 'engine.align_fraction': must be in [0.05, 0.95]",
+                path.display()
+            );
+        }
+        let cap = pignav_topology::messages::IMU_BATCH;
+        if !(1..=cap).contains(&cfg.engine.imu_batch_samples) {
+            anyhow::bail!(
+                "{}: field 'engine.imu_batch_samples': must be in [1, {cap}]",
                 path.display()
             );
         }

@@ -449,3 +449,16 @@ fn imu_file_cut_at_a_row_boundary_does_not_hang() {
     let c = Case::new(|r| write(r, "imu.csv", &lines(r, "imu.csv")[..3001]));
     assert_ne!(c.r.status.code(), None);
 }
+
+#[test]
+fn imu_batch_samples_outside_the_wire_capacity_is_a_config_error() {
+    let cap = pignav_topology::messages::IMU_BATCH;
+    for v in [0, cap + 1] {
+        let c = Case::with_config(|_| {}, Some(&format!("[engine]\nimu_batch_samples = {v}\n")));
+        let cfg = c.out.parent().unwrap().join("pignav.toml");
+        c.fails_with(&format!(
+            "error: {}: field 'engine.imu_batch_samples': must be in [1, {cap}]",
+            cfg.display()
+        ));
+    }
+}

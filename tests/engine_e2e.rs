@@ -58,6 +58,28 @@ fn six_stage_processes_give_the_bytes_of_threads_mode_and_of_a_paced_replay() {
 }
 
 #[test]
+fn results_do_not_depend_on_how_the_imu_stream_is_cut_into_messages() {
+    // Whole epochs (40 samples at 400 Hz) against 7-sample messages: the stages see other
+    // message boundaries, other watermarks and other merge orders, and must not care.
+    let _g = serial();
+    let dir = tempfile::tempdir().unwrap();
+    let run = simulate(dir.path(), "e2e_scenario.toml", 13);
+    let config = dir.path().join("cut.toml");
+    std::fs::write(&config, "[engine]\nimu_batch_samples = 7\n").unwrap();
+    let whole = dir.path().join("whole");
+    let cut = dir.path().join("cut7");
+    run_ok(&run, &whole, "threads", &["--quiet"], LIMIT);
+    run_ok(
+        &run,
+        &cut,
+        "processes",
+        &["--quiet", "--config", config.to_str().unwrap()],
+        LIMIT,
+    );
+    assert_same_results(&whole, &cut, "7-sample IMU messages vs whole epochs");
+}
+
+#[test]
 fn a_run_writes_the_latency_summary_and_every_stage_reports_zero_loss() {
     let _g = serial();
     let dir = tempfile::tempdir().unwrap();

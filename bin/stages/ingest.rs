@@ -22,6 +22,7 @@ const AGM: usize = 2;
 pub struct IngestStage {
     replay: EventSource,
     epoch_s: f64,
+    imu_batch_samples: usize,
     t0_s: Option<f64>,
     speed: Option<f64>,
     wall_start: Option<(Instant, f64)>,
@@ -40,6 +41,7 @@ impl IngestStage {
         Ok(Self {
             replay,
             epoch_s: ctx.config.engine.epoch_s,
+            imu_batch_samples: ctx.config.engine.imu_batch_samples,
             t0_s: None,
             speed,
             wall_start: None,
@@ -80,7 +82,7 @@ impl IngestStage {
             last_t = e.t_s();
             match e {
                 SensorEvent::Imu(inc) => {
-                    if !imu.push(&inc) {
+                    if imu.n as usize >= self.imu_batch_samples || !imu.push(&inc) {
                         out.send(IMU, imu)?;
                         imu = ImuBatch::empty(header(inc.t_s));
                         imu.push(&inc);
