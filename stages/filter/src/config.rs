@@ -24,8 +24,10 @@ pub enum JunctionModel {
 pub struct FilterConfig {
     /// Output / smoothing epoch (s): updates, feedback and records happen at epochs.
     pub epoch_s: f64,
-    /// IMU samples per covariance propagation (the transition is accumulated in between).
-    pub propagate_every: usize,
+    /// Seconds of IMU data per covariance propagation (the transition is accumulated in
+    /// between; an epoch boundary always propagates). 0.025 s is every 10 samples at 400 Hz
+    /// and every 25 at 1 kHz; 0 propagates at every sample.
+    pub propagate_interval_s: f64,
     /// χ² gate probability for innovations (per update group).
     pub gate_probability: f64,
     // --- launcher ---
@@ -92,7 +94,7 @@ impl Default for FilterConfig {
     fn default() -> Self {
         Self {
             epoch_s: 0.1,
-            propagate_every: 10,
+            propagate_interval_s: 0.025,
             gate_probability: 0.9999,
             start_position_std_m: 0.05,
             end_position_std_m: 0.05,
@@ -151,8 +153,16 @@ impl FilterConfig {
                 return bad(name, &format!("must be positive, got {v}"));
             }
         }
-        if self.propagate_every == 0 {
-            return bad("propagate_every", "must be at least 1");
+        if !(self.propagate_interval_s.is_finite()
+            && (0.0..=self.epoch_s).contains(&self.propagate_interval_s))
+        {
+            return bad(
+                "propagate_interval_s",
+                &format!(
+                    "must be in [0, epoch_s = {}], got {}",
+                    self.epoch_s, self.propagate_interval_s
+                ),
+            );
         }
         if !(self.gate_probability > 0.0 && self.gate_probability < 1.0) {
             return bad("gate_probability", "must be in (0, 1)");

@@ -3,7 +3,7 @@
 //! Protocol, per IMU sample and per epoch (`epoch_s`, e.g. 10 Hz):
 //! 1. [`Ekf::predict`] with the nominal state after the mechanization step and the
 //!    bias-compensated increment of that step. It accumulates the mean specific force
-//!    and attitude, propagates P every `propagate_every` samples, and returns `true`
+//!    and attitude, propagates P every `propagate_interval_s` of data, and returns `true`
 //!    when an epoch is due (P is then brought to the epoch time: P_{k|k−1}).
 //! 2. Any of the `update_*` methods, all evaluated at the same nominal state; they
 //!    accumulate the error estimate x̂ (innovations are taken against z − h(nominal) − H x̂).
@@ -466,7 +466,8 @@ impl Ekf {
         self.odo.motion.add(&vb, inc);
         self.distance_m += nav.v_ned_mps.norm() * inc.dt_s;
         self.last_nav = *nav;
-        if self.prop.samples >= self.cfg.propagate_every {
+        // 1 ns of slack: ten 400 Hz steps sum to 0.025 s only to rounding.
+        if self.prop.dt_s >= self.cfg.propagate_interval_s - 1e-9 {
             self.propagate();
         }
         if !self.in_epoch && nav.t_s >= self.next_epoch_t_s - 1e-9 {

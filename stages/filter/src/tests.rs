@@ -101,7 +101,7 @@ fn transition_matches_numerical_jacobian_of_the_strapdown() {
         1.0, 1.0, 1.0, 0.01, 0.01, 0.01, 1e-4, 1e-4, 1e-4, 1e-5, 1e-5, 1e-5, 1e-3, 1e-3, 1e-3,
     ];
     let cfg = FilterConfig {
-        propagate_every: 1,
+        propagate_interval_s: 0.0,
         epoch_s: dt * steps as f64,
         ..FilterConfig::default()
     };
@@ -481,7 +481,7 @@ fn predict_cost_per_sample() {
         }
     }
     let per = t0.elapsed().as_secs_f64() / n as f64 * 1e6;
-    eprintln!("{per:.3} µs per IMU sample (propagate_every 10, epoch 0.1 s, NHC each epoch)");
+    eprintln!("{per:.3} µs per IMU sample (propagate_interval_s 0.025 = every 10 samples at 400 Hz, epoch 0.1 s, NHC each epoch)");
 }
 
 /// Horizontal error (m) of a row against the synthetic truth.
@@ -687,4 +687,39 @@ fn in_place_joseph_update_is_bit_identical_to_the_matrix_expression() {
         "{after} vs {}",
         before * 0.01 / s
     );
+}
+
+#[test]
+fn covariance_propagates_every_interval_of_data_whatever_the_imu_rate() {
+    // 0.025 s of data per propagation: 40 per second at 400 Hz (every 10 samples) and at
+    // 1 kHz (every 25); the epoch boundaries (every 0.1 s) fall on propagations.
+    for (rate_hz, want) in [(400.0, 40), (1000.0, 40), (100.0, 40)] {
+        let mut nav = moving_state();
+        let mut ekf = Ekf::new(FilterConfig::default(), &run_config(), &nav).unwrap();
+        let dt = 1.0 / rate_hz;
+        for _ in 0..rate_hz as usize {
+            nav.t_s += dt;
+            let inc = increment(nav.t_s, dt);
+            if ekf.predict(&nav, &inc) {
+                let c = ekf.feedback();
+                ekf.close_epoch(&nav.corrected(&c));
+            }
+        }
+        assert_eq!(ekf.stats().propagations, want, "{rate_hz} Hz");
+    }
+}
+
+#[test]
+fn a_propagation_interval_outside_zero_to_the_epoch_is_refused() {
+    for v in [-0.001, 0.2, f64::NAN] {
+        let cfg = FilterConfig {
+            propagate_interval_s: v,
+            ..FilterConfig::default()
+        };
+        let e = cfg.validate().unwrap_err().to_string();
+        assert!(
+            e.contains("propagate_interval_s") && e.contains("must be in [0, epoch_s = 0.1]"),
+            "{e}"
+        );
+    }
 }
