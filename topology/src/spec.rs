@@ -484,20 +484,16 @@ impl Topology {
 
     /// Largest queue any consumer of the output asks for (the service's buffer limit).
     pub fn max_queue(&self, stage: &str, output: &str) -> usize {
-        self.consumers(stage, output)
-            .iter()
-            .map(|c| c.queue)
-            .max()
-            .unwrap_or(1)
+        self.consumer_queues(stage, output).max().unwrap_or(1)
     }
 
     /// Smallest queue any consumer of the output asks for.
     pub fn min_queue(&self, stage: &str, output: &str) -> usize {
-        self.consumers(stage, output)
-            .iter()
-            .map(|c| c.queue)
-            .min()
-            .unwrap_or(1)
+        self.consumer_queues(stage, output).min().unwrap_or(1)
+    }
+
+    fn consumer_queues(&self, stage: &str, output: &str) -> impl Iterator<Item = usize> {
+        self.consumers(stage, output).into_iter().map(|c| c.queue)
     }
 
     /// Stages without outputs (their `age` is the end-to-end age).

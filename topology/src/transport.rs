@@ -673,6 +673,16 @@ mod tests {
         }
     }
 
+    /// A publisher and its one subscriber (queue `queue`), connected.
+    fn connected(tag: &str, queue: usize) -> (IpcNode, IpcSubscriber<Watermark>, IpcPublisher<Watermark>) {
+        let node = create_node(&format!("wake_test_{tag}")).unwrap();
+        let p = params(tag, queue);
+        let mut sub = IpcSubscriber::<Watermark>::create(&node, p.clone(), 0, queue).unwrap();
+        let publ = IpcPublisher::<Watermark>::create(&node, p).unwrap();
+        assert!(sub.try_announce().unwrap());
+        (node, sub, publ)
+    }
+
     fn message(seq: u64) -> Watermark {
         Watermark {
             header: Header {
@@ -684,11 +694,7 @@ mod tests {
 
     #[test]
     fn wake_ups_come_every_half_queue_and_on_request_and_nothing_is_lost() {
-        let node = create_node("wake_test").unwrap();
-        let p = params("a", 8);
-        let mut sub = IpcSubscriber::<Watermark>::create(&node, p.clone(), 0, 8).unwrap();
-        let mut publ = IpcPublisher::<Watermark>::create(&node, p).unwrap();
-        assert!(sub.try_announce().unwrap());
+        let (_node, mut sub, mut publ) = connected("a", 8);
         let mut seq = 0;
         let mut send = |n: u64, publ: &mut IpcPublisher<Watermark>| {
             for _ in 0..n {
@@ -714,11 +720,7 @@ mod tests {
 
     #[test]
     fn a_queue_of_one_wakes_on_every_message() {
-        let node = create_node("wake_test_q1").unwrap();
-        let p = params("b", 1);
-        let mut sub = IpcSubscriber::<Watermark>::create(&node, p.clone(), 0, 1).unwrap();
-        let mut publ = IpcPublisher::<Watermark>::create(&node, p).unwrap();
-        assert!(sub.try_announce().unwrap());
+        let (_node, mut sub, mut publ) = connected("b", 1);
         publ.publish(&message(0)).unwrap();
         assert_eq!(sub.pending_wake_ups(), 1);
         assert_eq!(sub.try_recv().unwrap().map(|m| m.header.seq), Some(0));
