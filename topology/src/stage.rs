@@ -894,59 +894,42 @@ inputs = [{ from = "m.z" }]
     }
 
     #[test]
-    fn epoch_closes_release_the_merge_and_are_forwarded_before_the_next_epoch_exists() {
-        let (sent, rep) = relay_closing_epoch_0(
-            [
-                vec![wm(0, 0, 0.2, 0), close(1, 0)],
-                vec![wm(0, 0, 0.5, 0), close(1, 0)],
-            ],
-            [
-                vec![wm(2, 1, 1.0, 0), wm(3, 0, 0.0, FLAG_EOS)],
-                vec![wm(2, 0, 0.0, FLAG_EOS)],
-            ],
-        );
-        let seen: Vec<_> = sent.iter().map(|h| (h.epoch, h.origin_t_s, h.flags)).collect();
-        // Both closes were queued when the loop looked for the next input, so it had not
-        // waited yet: epoch 0's last message was still held and carries the close.
-        assert_eq!(
-            seen,
-            vec![
-                (0, 0.2, 0),
-                (0, 0.5, FLAG_CLOSES_EPOCH),
-                (1, 1.0, 0),
-                (0, 0.0, FLAG_EOS)
-            ],
-            "epoch 0 and its close go out before epoch 1 is sent, then epoch 1 and EOS"
-        );
-        assert_eq!(rep.handled, vec![2, 1]);
-    }
-
-    #[test]
-    fn a_close_riding_on_the_last_message_is_forwarded_on_the_last_message() {
-        // Each input's only message of epoch 0 also closes it.
-        let (sent, rep) = relay_closing_epoch_0(
-            [
-                vec![wm(0, 0, 0.2, FLAG_CLOSES_EPOCH)],
-                vec![wm(0, 0, 0.5, FLAG_CLOSES_EPOCH)],
-            ],
-            [
-                vec![wm(1, 1, 1.0, 0), wm(2, 0, 0.0, FLAG_EOS)],
-                vec![wm(1, 0, 0.0, FLAG_EOS)],
-            ],
-        );
-        let seen: Vec<_> = sent.iter().map(|h| (h.epoch, h.origin_t_s, h.flags)).collect();
-        assert_eq!(
-            seen,
-            vec![
-                (0, 0.2, 0),
-                (0, 0.5, FLAG_CLOSES_EPOCH),
-                (1, 1.0, 0),
-                (0, 0.0, FLAG_EOS)
-            ],
-            "the close of epoch 0 rides on its last message; no close message of its own"
-        );
-        assert_eq!(rep.handled, vec![2, 1]);
-        assert_eq!(rep.sent, vec![4]);
+    fn epoch_closes_release_the_merge_and_ride_on_the_last_message_of_the_epoch() {
+        // Closes as messages of their own after each input's data, or riding on it: either
+        // way epoch 0 and its close go out before epoch 1 exists (the watcher feeds epoch 1
+        // only once it saw the close), and the close rides on epoch 0's last message (with
+        // closes of their own, both were queued when the loop looked for the next input, so
+        // it had not waited and that message was still held). No close message of its own.
+        let own_closes = [
+            vec![wm(0, 0, 0.2, 0), close(1, 0)],
+            vec![wm(0, 0, 0.5, 0), close(1, 0)],
+        ];
+        let riding = [
+            vec![wm(0, 0, 0.2, FLAG_CLOSES_EPOCH)],
+            vec![wm(0, 0, 0.5, FLAG_CLOSES_EPOCH)],
+        ];
+        for (what, epoch0, next_seq) in [("own closes", own_closes, 2), ("riding closes", riding, 1)] {
+            let (sent, rep) = relay_closing_epoch_0(
+                epoch0,
+                [
+                    vec![wm(next_seq, 1, 1.0, 0), wm(next_seq + 1, 0, 0.0, FLAG_EOS)],
+                    vec![wm(next_seq, 0, 0.0, FLAG_EOS)],
+                ],
+            );
+            let seen: Vec<_> = sent.iter().map(|h| (h.epoch, h.origin_t_s, h.flags)).collect();
+            assert_eq!(
+                seen,
+                vec![
+                    (0, 0.2, 0),
+                    (0, 0.5, FLAG_CLOSES_EPOCH),
+                    (1, 1.0, 0),
+                    (0, 0.0, FLAG_EOS)
+                ],
+                "{what}"
+            );
+            assert_eq!(rep.handled, vec![2, 1], "{what}");
+            assert_eq!(rep.sent, vec![4], "{what}");
+        }
     }
 
     #[test]
