@@ -3,7 +3,9 @@
 //! * [`ipc`]: iceoryx2 zero-copy shared memory between processes. Each output is one
 //!   pub/sub service (lossless: `enable_safe_overflow(false)` + `RetryUntilDelivered`, so
 //!   a slow consumer blocks the producer) plus a paired event service the producer
-//!   notifies after every send (consumers sleep on it, no busy polling), plus a `ready`
+//!   notifies (consumers sleep on it, no busy polling) once for everything it sent before
+//!   it blocks on its own input, and at least every half of the smallest consumer queue
+//!   ([`Publisher::wake_consumers`]), plus a `ready`
 //!   event service for the start-up handshake (no sample is sent before every declared
 //!   consumer is connected).
 //! * [`chan`]: crossbeam bounded channels between threads of one process.
