@@ -113,6 +113,18 @@ fn a_run_writes_the_latency_summary_and_every_stage_reports_zero_loss() {
         .unwrap_or_else(|| panic!("no end_to_end,age row in\n{summary}"));
     let writer_age = rows.iter().find(|f| f[0] == "writer" && f[1] == "age").unwrap();
     assert_eq!(e2e[2..], writer_age[2..], "end-to-end age is the sink's age");
+    // The disk thread writes every message the writer hands it and ages the same ones.
+    let metric = |m: &str| rows.iter().find(|f| f[0] == "writer" && f[1] == m).unwrap();
+    assert_eq!(
+        metric("disk_service")[2],
+        metric("service")[2],
+        "a disk write per message"
+    );
+    assert_eq!(
+        metric("disk_age")[2],
+        writer_age[2],
+        "the same messages are aged on disk"
+    );
     // 80 s of data at 400 Hz = 32 000 samples; the ingest sends one IMU batch or more per 0.1 s epoch
     let ingest_service: u64 = rows
         .iter()

@@ -133,13 +133,18 @@ impl StageLogic for IngestStage {
     /// One epoch per call. The epoch's rows are read and parsed before the pacing sleep,
     /// as a live recorder has them when the epoch's last sample arrives: the release then
     /// only builds and publishes batches (at real time parsing after the sleep put ~0.3 ms
-    /// on every epoch's end-to-end age).
+    /// on every epoch's end-to-end age). The parse waits for the middle of the epoch: right
+    /// after a release it took a core from the stages the release had just woken.
     fn produce(&mut self, out: &mut Outputs<'_>) -> Result<bool> {
         let Some(first) = self.next_event()? else {
             return Ok(false);
         };
         let t0 = *self.t0_s.get_or_insert(first.t_s());
         let epoch = epoch_of(first.t_s(), t0, self.epoch_s);
+        let end_s = (epoch + 1) as f64 * self.epoch_s + t0;
+        if self.wall_start.is_some() {
+            self.pace(end_s - self.epoch_s / 2.0);
+        }
         let mut events = std::mem::take(&mut self.epoch_events);
         events.clear();
         let mut event = Some(first);
@@ -151,7 +156,7 @@ impl StageLogic for IngestStage {
             events.push(e);
             event = self.next_event()?;
         }
-        self.pace((epoch + 1) as f64 * self.epoch_s + t0);
+        self.pace(end_s);
         out.mark_arrival();
         let res = self.release(epoch, &mut events, out);
         self.epoch_events = events;

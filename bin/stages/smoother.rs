@@ -100,16 +100,31 @@ impl StageLogic for SmootherStage {
                     _pad: 0,
                     values: row.to_array(),
                 });
+                let reference = rec.header.kind == record_kind::EPOCH_REFERENCE;
+                let mut later = rec.header;
+                if self
+                    .smoother
+                    .as_ref()
+                    .is_some_and(|s| s.push_runs_pass(row.t, reference))
+                {
+                    // The forward row is the real-time answer: out before the pass. The
+                    // smoothed rows are a lag late by design and stay out of the latency
+                    // histograms (no ingest stamp).
+                    self.flush(rec.header, out)?;
+                    out.publish_now()?;
+                    later.ingest_mono_ns = 0;
+                }
                 if let Some(s) = &mut self.smoother {
                     let mut sink = smoothed_sink(&mut self.rows);
                     match record {
                         Some(r) => s.push(r, &mut sink)?,
                         None => s.push_encoded(rec.payload(), &mut sink)?,
                     }
-                    if rec.header.kind == record_kind::EPOCH_REFERENCE {
+                    if reference {
                         s.mark_reference(&mut sink)?;
                     }
                 }
+                return self.flush(later, out);
             }
             record_kind::JUNCTION => {
                 let mut values = [0.0; 14];

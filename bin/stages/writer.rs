@@ -7,8 +7,11 @@
 use super::StageContext;
 use crate::operator::{p99_ms, StatusPublisher, WriterStatus, WRITER_STATUS};
 use anyhow::{Context, Result};
+use crossbeam_channel::{Receiver, Sender, TryRecvError};
+use hdrhistogram::Histogram;
 use pignav_core::runfolder::{names, write_csv, JunctionRow, RunFolder, TrajectoryRow};
-use pignav_topology::messages::{mono_now_ns, row_kind};
+use pignav_topology::latency;
+use pignav_topology::messages::{mono_now_ns, row_kind, RowWire, FLAG_FINAL};
 use pignav_topology::{Message, Outputs, StageLogic};
 use pignav_writer::{
     best_track, position_features, tally_for_result, write_centreline, McapRecorder, ResultWriter, Track,
@@ -20,9 +23,140 @@ pub struct WriterStage {
     run: RunFolder,
     out: PathBuf,
     config: WriterConfig,
-    files: Option<ResultWriter>,
-    mcap: Option<McapRecorder>,
+    disk: DiskThread,
     status: Option<Status>,
+}
+
+/// One message's rows for the disk thread.
+struct DiskBatch {
+    rows: Vec<RowWire>,
+    ingest_mono_ns: u64,
+    is_final: bool,
+}
+
+/// The result files and `run.mcap`, written on a thread of their own: a slow disk or an
+/// MCAP chunk being compressed (up to a few ms every `flush_every_s`) then never holds the
+/// next message of the real-time path. The rows reach it in message order, so the bytes
+/// are those of writing them inline.
+struct Disk {
+    files: ResultWriter,
+    mcap: McapRecorder,
+    /// Per message: the time to write its rows, and its age once they are written.
+    service_ns: Histogram<u64>,
+    age_ns: Histogram<u64>,
+}
+
+impl Disk {
+    fn write(&mut self, rows: &[RowWire]) -> Result<()> {
+        for r in rows {
+            match r.kind {
+                row_kind::FORWARD => {
+                    let row = TrajectoryRow::from_array(&r.values);
+                    self.files.on_forward(&row)?;
+                    self.mcap.record_track(Track::Forward, &row)?;
+                }
+                row_kind::SMOOTHED => {
+                    let row = TrajectoryRow::from_array(&r.values);
+                    self.files.on_smoothed(&row)?;
+                    self.mcap.record_track(Track::Smoothed, &row)?;
+                }
+                row_kind::JUNCTION => {
+                    let row = junction_row(&r.values);
+                    self.files.on_junction(&row)?;
+                    self.mcap.record_junction(&row)?;
+                }
+                k => anyhow::bail!("writer: unknown row kind {k}"),
+            }
+        }
+        Ok(())
+    }
+
+    /// Drains the queue every [`DISK_POLL`] instead of waiting on it: a wake-up per
+    /// message would have the writer's send wake this thread, which on 2 cores then takes
+    /// the core from the real-time path it was meant to get out of.
+    fn run(mut self, batches: Receiver<DiskBatch>) -> Result<Disk> {
+        loop {
+            match batches.try_recv() {
+                Ok(b) => self.write_batch(b)?,
+                Err(TryRecvError::Empty) => std::thread::sleep(DISK_POLL),
+                Err(TryRecvError::Disconnected) => return Ok(self),
+            }
+        }
+    }
+
+    fn write_batch(&mut self, b: DiskBatch) -> Result<()> {
+        let t0 = mono_now_ns();
+        self.write(&b.rows)?;
+        let t1 = mono_now_ns();
+        latency::record(&mut self.service_ns, t1.saturating_sub(t0));
+        if b.ingest_mono_ns != 0 && !b.is_final {
+            latency::record(&mut self.age_ns, t1.saturating_sub(b.ingest_mono_ns));
+        }
+        Ok(())
+    }
+}
+
+fn junction_row(v: &[f64; 14]) -> JunctionRow {
+    JunctionRow {
+        t_start: v[0],
+        t_end: v[1],
+        distance_start: v[2],
+        distance_end: v[3],
+        heading_change: v[4],
+        pitch_change: v[5],
+    }
+}
+
+/// Batches queued for the disk thread before the stage waits for it (lossless
+/// back-pressure: a disk slower than the run for that long slows the run down).
+const DISK_QUEUE: usize = 256;
+/// How often the disk thread looks for rows: well inside what a file reader notices, and
+/// at `--speed max` a queue of [`DISK_QUEUE`] batches lasts longer than this.
+const DISK_POLL: std::time::Duration = std::time::Duration::from_millis(5);
+
+struct DiskThread {
+    tx: Option<Sender<DiskBatch>>,
+    handle: Option<std::thread::JoinHandle<Result<Disk>>>,
+}
+
+impl DiskThread {
+    fn spawn(disk: Disk) -> Result<Self> {
+        let (tx, rx) = crossbeam_channel::bounded(DISK_QUEUE);
+        let handle = std::thread::Builder::new()
+            .name("writer-disk".into())
+            .spawn(move || disk.run(rx))
+            .context("writer: cannot start the disk thread")?;
+        Ok(Self {
+            tx: Some(tx),
+            handle: Some(handle),
+        })
+    }
+
+    fn send(&mut self, b: DiskBatch) -> Result<()> {
+        let Some(tx) = &self.tx else {
+            anyhow::bail!("writer: rows after the end");
+        };
+        if tx.send(b).is_err() {
+            // The thread stopped on an error: that error, not the closed channel.
+            return match self.join() {
+                Err(e) => Err(e),
+                Ok(_) => Err(anyhow::anyhow!("writer: the disk thread ended early")),
+            };
+        }
+        Ok(())
+    }
+
+    /// Waits until everything sent is written; the files and recording back.
+    fn join(&mut self) -> Result<Disk> {
+        self.tx = None;
+        let handle = self
+            .handle
+            .take()
+            .context("writer: the disk thread already ended")?;
+        handle
+            .join()
+            .map_err(|_| anyhow::anyhow!("writer: the disk thread panicked"))?
+    }
 }
 
 /// The status line's figures as the forward rows arrive.
@@ -80,21 +214,32 @@ impl WriterStage {
             t_first_s: None,
             forward_in_batch: false,
         });
+        let disk = DiskThread::spawn(Disk {
+            files,
+            mcap,
+            service_ns: latency::histogram(),
+            age_ns: latency::histogram(),
+        })?;
         Ok(Self {
             run: ctx.run.clone(),
             out: ctx.out.clone(),
             config,
-            files: Some(files),
-            mcap: Some(mcap),
+            disk,
             status,
         })
     }
 
     /// Findings, centreline and tally from the finished tracks; then the recording.
-    fn finish_outputs(&mut self) -> Result<()> {
-        if let Some(f) = self.files.take() {
-            f.finish()?;
-        }
+    fn finish_outputs(&mut self, out: &mut Outputs<'_>) -> Result<()> {
+        let Disk {
+            files,
+            mut mcap,
+            service_ns,
+            age_ns,
+        } = self.disk.join()?;
+        out.add_latency("disk_service", &service_ns);
+        out.add_latency("disk_age", &age_ns);
+        files.finish()?;
         let track = best_track(&self.out);
         let features = self.run.features()?;
         let (positioned, _missing) = position_features(&features, &self.run.path(names::ODOMETER), &track)?;
@@ -103,13 +248,11 @@ impl WriterStage {
         write_centreline(&track, &positioned, self.config.centreline_spacing_m, &centreline)?;
         let diameter = self.run.config.pipe.as_ref().and_then(|p| p.outer_diameter_m);
         tally_for_result(&self.out, diameter, &self.config.tally)?;
-        if let Some(mut m) = self.mcap.take() {
-            for f in &positioned {
-                m.record_feature(f)?;
-            }
-            m.record_centreline(&std::fs::read_to_string(&centreline)?)?;
-            m.finish()?;
+        for f in &positioned {
+            mcap.record_feature(f)?;
         }
+        mcap.record_centreline(&std::fs::read_to_string(&centreline)?)?;
+        mcap.finish()?;
         Ok(())
     }
 }
@@ -119,47 +262,27 @@ impl StageLogic for WriterStage {
         let Message::Rows(batch) = msg else {
             anyhow::bail!("writer: unexpected {:?} on input {input}", msg.msg_type());
         };
-        let (Some(files), Some(mcap)) = (self.files.as_mut(), self.mcap.as_mut()) else {
-            anyhow::bail!("writer: rows after the end");
-        };
-        for r in batch.rows() {
-            match r.kind {
-                row_kind::FORWARD => {
-                    let row = TrajectoryRow::from_array(&r.values);
-                    files.on_forward(&row)?;
-                    mcap.record_track(Track::Forward, &row)?;
-                    if let Some(s) = &mut self.status {
-                        s.on_forward(&row);
-                    }
-                }
-                row_kind::SMOOTHED => {
-                    let row = TrajectoryRow::from_array(&r.values);
-                    files.on_smoothed(&row)?;
-                    mcap.record_track(Track::Smoothed, &row)?;
-                }
-                row_kind::JUNCTION => {
-                    let v = &r.values;
-                    let row = JunctionRow {
-                        t_start: v[0],
-                        t_end: v[1],
-                        distance_start: v[2],
-                        distance_end: v[3],
-                        heading_change: v[4],
-                        pitch_change: v[5],
-                    };
-                    files.on_junction(&row)?;
-                    mcap.record_junction(&row)?;
-                }
-                k => anyhow::bail!("writer: unknown row kind {k}"),
+        let rows = batch.rows();
+        if let Some(k) = rows.iter().map(|r| r.kind).find(|k| !row_kind::ALL.contains(k)) {
+            anyhow::bail!("writer: unknown row kind {k}");
+        }
+        if let Some(s) = &mut self.status {
+            for r in rows.iter().filter(|r| r.kind == row_kind::FORWARD) {
+                s.on_forward(&TrajectoryRow::from_array(&r.values));
             }
         }
+        self.disk.send(DiskBatch {
+            rows: rows.to_vec(),
+            ingest_mono_ns: batch.header.ingest_mono_ns,
+            is_final: batch.header.flags & FLAG_FINAL != 0,
+        })?;
         if let Some(s) = &mut self.status {
             s.after_batch(batch.header.ingest_mono_ns);
         }
         Ok(())
     }
 
-    fn on_end(&mut self, _out: &mut Outputs<'_>) -> Result<()> {
-        self.finish_outputs()
+    fn on_end(&mut self, out: &mut Outputs<'_>) -> Result<()> {
+        self.finish_outputs(out)
     }
 }

@@ -26,10 +26,23 @@ pub struct StageLatency {
     pub age_ns: Histogram<u64>,
     /// Age of the end-of-run flush ([`crate::messages::FLAG_FINAL`]).
     pub final_age_ns: Histogram<u64>,
+    /// Metrics a stage records on a thread of its own (the writer's disk side), by name.
+    pub extra: Vec<(String, Histogram<u64>)>,
 }
 
 fn new_hist() -> Histogram<u64> {
     Histogram::<u64>::new_with_bounds(1, MAX_NS, 3).expect("static histogram bounds are valid")
+}
+
+/// A histogram (ns) with the bounds of every stage metric, for a stage's own metrics
+/// ([`StageLatency::add_extra`]).
+pub fn histogram() -> Histogram<u64> {
+    new_hist()
+}
+
+/// Records `ns` into a histogram made by [`histogram`] (clamped into its bounds).
+pub fn record(h: &mut Histogram<u64>, ns: u64) {
+    h.saturating_record(ns.clamp(1, MAX_NS));
 }
 
 impl StageLatency {
@@ -39,6 +52,7 @@ impl StageLatency {
             service_ns: new_hist(),
             age_ns: new_hist(),
             final_age_ns: new_hist(),
+            extra: Vec::new(),
         }
     }
     pub fn record_service(&mut self, ns: u64) {
@@ -50,12 +64,28 @@ impl StageLatency {
     pub fn record_final_age(&mut self, ns: u64) {
         self.final_age_ns.saturating_record(ns.clamp(1, MAX_NS));
     }
+    /// Adds `h` to the stage's metric `metric` (created on first use).
+    pub fn add_extra(&mut self, metric: &str, h: &Histogram<u64>) {
+        match self.extra.iter_mut().find(|(m, _)| m == metric) {
+            Some((_, mine)) => {
+                if mine.add(h).is_err() {
+                    // Other bounds than [`histogram`]'s: value by value, clamped.
+                    for v in h.iter_recorded() {
+                        mine.saturating_record_n(v.value_iterated_to().clamp(1, MAX_NS), v.count_at_value());
+                    }
+                }
+            }
+            None => self.extra.push((metric.to_string(), h.clone())),
+        }
+    }
     pub fn rows(&self) -> Vec<SummaryRow> {
-        vec![
+        let mut rows = vec![
             SummaryRow::of(&self.stage, "service", &self.service_ns),
             SummaryRow::of(&self.stage, "age", &self.age_ns),
             SummaryRow::of(&self.stage, "final_age", &self.final_age_ns),
-        ]
+        ];
+        rows.extend(self.extra.iter().map(|(m, h)| SummaryRow::of(&self.stage, m, h)));
+        rows
     }
     /// Writes `<stage>.hgrm`, `<stage>.age.hgrm`, `<stage>.summary.csv` into `dir`.
     pub fn write(&self, dir: &Path) -> std::io::Result<()> {
@@ -68,6 +98,12 @@ impl StageLatency {
             dir.join(format!("{}.age.hgrm", self.stage)),
             percentile_distribution(&self.age_ns),
         )?;
+        for (metric, h) in &self.extra {
+            std::fs::write(
+                dir.join(format!("{}.{metric}.hgrm", self.stage)),
+                percentile_distribution(h),
+            )?;
+        }
         std::fs::write(
             dir.join(format!("{}.summary.csv", self.stage)),
             summary_csv(&self.rows()),
@@ -341,6 +377,35 @@ mod tests {
         assert!(last_data.contains("1.000000000000"), "{last_data}");
         let t = table(&rows, 10_000.0);
         assert!(t.lines().nth(1).unwrap().ends_with("10.0"), "{t}");
+    }
+
+    #[test]
+    fn a_stages_own_metrics_add_up_and_reach_the_summary() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut w = StageLatency::new("w");
+        let mut h = histogram();
+        for us in 1..=100u64 {
+            record(&mut h, us * 1000);
+        }
+        w.add_extra("disk_age", &h);
+        w.add_extra("disk_age", &h);
+        // Other bounds than `histogram()`'s still add, value by value.
+        let mut coarse = Histogram::<u64>::new_with_bounds(1, 1_000_000, 2).unwrap();
+        coarse.record(200_000).unwrap();
+        w.add_extra("disk_age", &coarse);
+        w.write(dir.path()).unwrap();
+        let rows = write_summary(dir.path(), &["w"], &["w"]).unwrap();
+        let disk = rows
+            .iter()
+            .find(|r| r.stage == "w" && r.metric == "disk_age")
+            .unwrap();
+        assert_eq!(disk.count, 201);
+        // 1..=100 µs twice and 200 µs: the 101st of 201 is 51 µs.
+        assert!((disk.p50_us - 51.0).abs() <= 0.1, "{disk:?}");
+        // 200 µs through a 2-digit histogram: within its 1 % buckets.
+        assert!((disk.max_us - 200.0).abs() <= 2.0, "{disk:?}");
+        let hgrm = std::fs::read_to_string(dir.path().join("w.disk_age.hgrm")).unwrap();
+        assert!(hgrm.contains("Total count    =          201"), "{hgrm}");
     }
 
     #[test]

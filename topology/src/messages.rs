@@ -495,6 +495,8 @@ pub mod row_kind {
     pub const SMOOTHED: u32 = 1;
     /// A `junctions.csv` row in the first six values.
     pub const JUNCTION: u32 = 2;
+    /// Every kind a writer accepts.
+    pub const ALL: [u32; 3] = [FORWARD, SMOOTHED, JUNCTION];
 }
 
 /// One result row: the 14 values of a `trajectory.csv` row in header order, or a

@@ -151,6 +151,16 @@ impl Outputs<'_> {
         }
         Ok(())
     }
+    /// Adds a metric the stage recorded itself (on a thread of its own) to its latency
+    /// files, as row `<stage>,<metric>` of `summary.csv`.
+    pub fn add_latency(&mut self, metric: &str, h: &hdrhistogram::Histogram<u64>) {
+        self.latency.add_extra(metric, h);
+    }
+    /// Publishes every held message and wakes its consumers now. A stage calls it before
+    /// a long computation whose results come later, so what is ready does not wait for it.
+    pub fn publish_now(&mut self) -> anyhow::Result<()> {
+        self.flush_and_wake()
+    }
     /// Publishes every held message and wakes the consumers of everything sent: before
     /// the loop blocks, and at the end.
     fn flush_and_wake(&mut self) -> anyhow::Result<()> {

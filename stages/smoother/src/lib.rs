@@ -220,6 +220,20 @@ impl Smoother {
         self.window.len() as u64 + self.records.as_ref().map_or(0, |s| s.len())
     }
 
+    /// Whether pushing a record at `t_s` (an AGM reference if `reference`) runs a backward
+    /// pass: the stage then sends the forward row first, so the real-time answer does not
+    /// wait for the pass.
+    pub fn push_runs_pass(&self, t_s: f64, reference: bool) -> bool {
+        match self.cfg.mode {
+            SmootherMode::FixedLag => self
+                .window
+                .front()
+                .is_some_and(|f| t_s - f.t_s >= self.cfg.lag_s + self.cfg.publish_block_s),
+            SmootherMode::AgmSegment => reference,
+            SmootherMode::Full => false,
+        }
+    }
+
     /// Adds the next epoch record; fixed-lag mode may publish older epochs through `out`.
     /// A record not later than the previous one is refused.
     pub fn push(

@@ -299,7 +299,9 @@ fn fixed_lag_blocks_share_one_pass_and_each_row_is_the_full_smoother_of_its_wind
     let mut window_end = Vec::new();
     for (i, r) in run.records.iter().enumerate() {
         let before = rows.len();
+        let predicted = sm.push_runs_pass(r.t_s, false);
         sm.push(r.clone(), &mut |row| rows.push(row)).unwrap();
+        assert_eq!(predicted, rows.len() > before, "pass predicted for epoch {i}");
         window_end.extend(std::iter::repeat_n(i, rows.len() - before));
         let want = if i < lag + block {
             0
