@@ -35,6 +35,10 @@ pub struct EngineConfig {
     /// depend on it (a test cuts the stream into 7-sample messages); fewer samples per
     /// message only cost wake-ups.
     pub imu_batch_samples: usize,
+    /// CPUs every stage runs on (empty: the scheduler's choice). At real time the six
+    /// stages need a few % of one core; on one CPU a message moves from stage to stage
+    /// without waking another CPU (BENCHMARKS.md §2). At `--speed max` they need two.
+    pub cpus: Vec<usize>,
 }
 
 impl Default for EngineConfig {
@@ -43,6 +47,7 @@ impl Default for EngineConfig {
             epoch_s: 0.1,
             align_fraction: 0.5,
             imu_batch_samples: pignav_topology::messages::IMU_BATCH,
+            cpus: Vec::new(),
         }
     }
 }
@@ -119,6 +124,14 @@ mod tests {
         assert_eq!(c.writer.mcap.compression, "lz4");
         assert_eq!(c.writer.mcap.flush_every_s, 2.5);
         assert_eq!(load("").unwrap().writer, pignav_writer::WriterConfig::default());
+    }
+
+    #[test]
+    fn engine_cpus_default_to_none_and_read_as_a_list() {
+        assert!(load("").unwrap().engine.cpus.is_empty());
+        assert_eq!(load("[engine]\ncpus = [1]\n").unwrap().engine.cpus, vec![1]);
+        let e = load("[engine]\ncpus = 1\n").unwrap_err().to_string();
+        assert!(e.contains("pignav.toml:2:") && e.contains("sequence"), "{e}");
     }
 
     #[test]

@@ -162,6 +162,8 @@ pub fn run(args: &RunArgs, quiet: bool) -> Result<()> {
     crate::operator::check_live(p.live)?;
     let topo = topology(p)?;
     let ctx = context(p, &topo)?;
+    // Before any stage starts: stage threads and processes inherit the CPU set.
+    pin_to_cpus(&ctx.config.engine.cpus).context("pignav.toml: field 'engine.cpus'")?;
     std::fs::create_dir_all(&p.out).with_context(|| format!("{}: cannot create", p.out.display()))?;
     let latency_dir = p.out.join(names::LATENCY_DIR);
     std::fs::create_dir_all(&latency_dir)?;
@@ -232,6 +234,29 @@ pub fn run(args: &RunArgs, quiet: bool) -> Result<()> {
 }
 
 /// One stage as its own process (launched by the supervisor of `pignav run`).
+/// Restricts the calling thread, and every thread and process it starts later, to `cpus`
+/// (nothing when empty). A CPU this process may not use is an error naming it.
+pub fn pin_to_cpus(cpus: &[usize]) -> Result<()> {
+    use nix::sched::{sched_getaffinity, sched_setaffinity, CpuSet};
+    use nix::unistd::Pid;
+    if cpus.is_empty() {
+        return Ok(());
+    }
+    let allowed = sched_getaffinity(Pid::from_raw(0)).context("cannot read this process's CPU set")?;
+    let usable: Vec<usize> = (0..CpuSet::count())
+        .filter(|&c| allowed.is_set(c).unwrap_or(false))
+        .collect();
+    let mut set = CpuSet::new();
+    for &c in cpus {
+        if !usable.contains(&c) {
+            anyhow::bail!("CPU {c} is not available to this process (it may use {usable:?})");
+        }
+        set.set(c).with_context(|| format!("CPU {c}"))?;
+    }
+    sched_setaffinity(Pid::from_raw(0), &set).with_context(|| format!("cannot run on CPUs {cpus:?}"))?;
+    Ok(())
+}
+
 pub fn stage(args: &StageArgs) -> i32 {
     let go = || -> Result<i32> {
         let topo = topology(&args.pipeline)?;
@@ -321,4 +346,47 @@ fn loss_line(counters: &Path) -> String {
         sums[2],
         counters.display()
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nix::sched::sched_getaffinity;
+    use nix::unistd::Pid;
+
+    fn my_cpus() -> Vec<usize> {
+        let set = sched_getaffinity(Pid::from_raw(0)).unwrap();
+        (0..nix::sched::CpuSet::count())
+            .filter(|&c| set.is_set(c).unwrap())
+            .collect()
+    }
+
+    #[test]
+    fn pinning_restricts_the_thread_and_what_it_starts_to_the_cpus_asked() {
+        // On a thread of its own: the test harness's other threads keep their CPUs.
+        std::thread::spawn(|| {
+            let all = my_cpus();
+            let last = *all.last().unwrap();
+            pin_to_cpus(&[last]).unwrap();
+            assert_eq!(my_cpus(), vec![last]);
+            let child = std::thread::spawn(my_cpus).join().unwrap();
+            assert_eq!(child, vec![last], "a thread started later inherits the set");
+            pin_to_cpus(&[]).unwrap();
+            assert_eq!(my_cpus(), vec![last], "empty leaves the set alone");
+        })
+        .join()
+        .unwrap();
+    }
+
+    #[test]
+    fn a_cpu_this_process_may_not_use_is_an_error_naming_it() {
+        std::thread::spawn(|| {
+            let before = my_cpus();
+            let e = pin_to_cpus(&[1000]).unwrap_err().to_string();
+            assert!(e.starts_with("CPU 1000 is not available to this process"), "{e}");
+            assert_eq!(my_cpus(), before, "nothing changed");
+        })
+        .join()
+        .unwrap();
+    }
 }
