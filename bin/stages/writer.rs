@@ -23,7 +23,7 @@ pub struct WriterStage {
     run: RunFolder,
     out: PathBuf,
     config: WriterConfig,
-    disk: DiskThread,
+    disk: DiskSide,
     status: Option<Status>,
 }
 
@@ -113,6 +113,44 @@ const DISK_QUEUE: usize = 256;
 /// How often the disk thread looks for rows: well inside what a file reader notices, and
 /// at `--speed max` a queue of [`DISK_QUEUE`] batches lasts longer than this.
 const DISK_POLL: std::time::Duration = std::time::Duration::from_millis(5);
+
+/// Where the rows are written. On a disk thread when the run is paced or live, so the
+/// real-time path never waits for the disk; inline at `--speed max`, where writing is the
+/// slower side, the hand-over queue would always be full and every message would cost a
+/// wake-up (1 h replay: ~6 % slower through the thread). The bytes are the same.
+enum DiskSide {
+    Inline(Option<Box<Disk>>),
+    Thread(DiskThread),
+}
+
+impl DiskSide {
+    fn new(disk: Disk, real_time: bool) -> Result<Self> {
+        Ok(if real_time {
+            DiskSide::Thread(DiskThread::spawn(disk)?)
+        } else {
+            DiskSide::Inline(Some(Box::new(disk)))
+        })
+    }
+
+    fn send(&mut self, b: DiskBatch) -> Result<()> {
+        match self {
+            DiskSide::Inline(Some(d)) => d.write_batch(b),
+            DiskSide::Inline(None) => anyhow::bail!("writer: rows after the end"),
+            DiskSide::Thread(t) => t.send(b),
+        }
+    }
+
+    /// Everything sent is written; the files and recording back.
+    fn join(&mut self) -> Result<Disk> {
+        match self {
+            DiskSide::Inline(d) => d
+                .take()
+                .map(|d| *d)
+                .context("writer: the files were already closed"),
+            DiskSide::Thread(t) => t.join(),
+        }
+    }
+}
 
 struct DiskThread {
     tx: Option<Sender<DiskBatch>>,
@@ -214,12 +252,13 @@ impl WriterStage {
             t_first_s: None,
             forward_in_batch: false,
         });
-        let disk = DiskThread::spawn(Disk {
+        let disk = Disk {
             files,
             mcap,
             service_ns: latency::histogram(),
             age_ns: latency::histogram(),
-        })?;
+        };
+        let disk = DiskSide::new(disk, ctx.speed.is_some() || ctx.udp.is_some())?;
         Ok(Self {
             run: ctx.run.clone(),
             out: ctx.out.clone(),
