@@ -27,17 +27,17 @@ pub struct WriterStage {
     status: Option<Status>,
 }
 
-/// One message's rows for the disk thread.
+/// One message's rows for the disk side.
 struct DiskBatch {
     rows: Vec<RowWire>,
     ingest_mono_ns: u64,
     is_final: bool,
 }
 
-/// The result files and `run.mcap`, written on a thread of their own: a slow disk or an
-/// MCAP chunk being compressed (up to a few ms every `flush_every_s`) then never holds the
-/// next message of the real-time path. The rows reach it in message order, so the bytes
-/// are those of writing them inline.
+/// The result files and `run.mcap` with the latency of writing them, inline or on a
+/// thread of their own ([`DiskSide`]). On the thread a slow disk or an MCAP chunk being
+/// compressed (up to a few ms every `flush_every_s`) never holds the next message of the
+/// real-time path; the rows reach it in message order, so the bytes are the same.
 struct Disk {
     files: ResultWriter,
     mcap: McapRecorder,
