@@ -233,19 +233,25 @@ pub fn run(args: &RunArgs, quiet: bool) -> Result<()> {
     Ok(())
 }
 
-/// One stage as its own process (launched by the supervisor of `pignav run`).
+/// The CPUs the calling thread may run on.
+fn allowed_cpus() -> Result<Vec<usize>> {
+    use nix::sched::{sched_getaffinity, CpuSet};
+    let allowed =
+        sched_getaffinity(nix::unistd::Pid::from_raw(0)).context("cannot read this process's CPU set")?;
+    Ok((0..CpuSet::count())
+        .filter(|&c| allowed.is_set(c).unwrap_or(false))
+        .collect())
+}
+
 /// Restricts the calling thread, and every thread and process it starts later, to `cpus`
 /// (nothing when empty). A CPU this process may not use is an error naming it.
 pub fn pin_to_cpus(cpus: &[usize]) -> Result<()> {
-    use nix::sched::{sched_getaffinity, sched_setaffinity, CpuSet};
+    use nix::sched::{sched_setaffinity, CpuSet};
     use nix::unistd::Pid;
     if cpus.is_empty() {
         return Ok(());
     }
-    let allowed = sched_getaffinity(Pid::from_raw(0)).context("cannot read this process's CPU set")?;
-    let usable: Vec<usize> = (0..CpuSet::count())
-        .filter(|&c| allowed.is_set(c).unwrap_or(false))
-        .collect();
+    let usable = allowed_cpus()?;
     let mut set = CpuSet::new();
     for &c in cpus {
         if !usable.contains(&c) {
@@ -257,6 +263,7 @@ pub fn pin_to_cpus(cpus: &[usize]) -> Result<()> {
     Ok(())
 }
 
+/// One stage as its own process (launched by the supervisor of `pignav run`).
 pub fn stage(args: &StageArgs) -> i32 {
     let go = || -> Result<i32> {
         let topo = topology(&args.pipeline)?;
@@ -351,14 +358,9 @@ fn loss_line(counters: &Path) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use nix::sched::sched_getaffinity;
-    use nix::unistd::Pid;
 
     fn my_cpus() -> Vec<usize> {
-        let set = sched_getaffinity(Pid::from_raw(0)).unwrap();
-        (0..nix::sched::CpuSet::count())
-            .filter(|&c| set.is_set(c).unwrap())
-            .collect()
+        allowed_cpus().unwrap()
     }
 
     #[test]

@@ -77,20 +77,20 @@ impl Disk {
     fn run(mut self, batches: Receiver<DiskBatch>) -> Result<Disk> {
         loop {
             match batches.try_recv() {
-                Ok(b) => self.write_batch(b)?,
+                Ok(b) => self.write_batch(&b.rows, b.ingest_mono_ns, b.is_final)?,
                 Err(TryRecvError::Empty) => std::thread::sleep(DISK_POLL),
                 Err(TryRecvError::Disconnected) => return Ok(self),
             }
         }
     }
 
-    fn write_batch(&mut self, b: DiskBatch) -> Result<()> {
+    fn write_batch(&mut self, rows: &[RowWire], ingest_mono_ns: u64, is_final: bool) -> Result<()> {
         let t0 = mono_now_ns();
-        self.write(&b.rows)?;
+        self.write(rows)?;
         let t1 = mono_now_ns();
         latency::record(&mut self.service_ns, t1.saturating_sub(t0));
-        if b.ingest_mono_ns != 0 && !b.is_final {
-            latency::record(&mut self.age_ns, t1.saturating_sub(b.ingest_mono_ns));
+        if ingest_mono_ns != 0 && !is_final {
+            latency::record(&mut self.age_ns, t1.saturating_sub(ingest_mono_ns));
         }
         Ok(())
     }
@@ -132,11 +132,16 @@ impl DiskSide {
         })
     }
 
-    fn send(&mut self, b: DiskBatch) -> Result<()> {
+    /// Writes one message's rows, or hands them to the thread (a copy only then).
+    fn send(&mut self, rows: &[RowWire], ingest_mono_ns: u64, is_final: bool) -> Result<()> {
         match self {
-            DiskSide::Inline(Some(d)) => d.write_batch(b),
+            DiskSide::Inline(Some(d)) => d.write_batch(rows, ingest_mono_ns, is_final),
             DiskSide::Inline(None) => anyhow::bail!("writer: rows after the end"),
-            DiskSide::Thread(t) => t.send(b),
+            DiskSide::Thread(t) => t.send(DiskBatch {
+                rows: rows.to_vec(),
+                ingest_mono_ns,
+                is_final,
+            }),
         }
     }
 
@@ -310,11 +315,11 @@ impl StageLogic for WriterStage {
                 s.on_forward(&TrajectoryRow::from_array(&r.values));
             }
         }
-        self.disk.send(DiskBatch {
-            rows: rows.to_vec(),
-            ingest_mono_ns: batch.header.ingest_mono_ns,
-            is_final: batch.header.flags & FLAG_FINAL != 0,
-        })?;
+        self.disk.send(
+            rows,
+            batch.header.ingest_mono_ns,
+            batch.header.flags & FLAG_FINAL != 0,
+        )?;
         if let Some(s) = &mut self.status {
             s.after_batch(batch.header.ingest_mono_ns);
         }
