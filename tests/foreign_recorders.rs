@@ -1,0 +1,190 @@
+//! Run folders as other recorders write them: what FORMATS.md allows beyond what our own
+//! simulator writes. The dialect (CRLF, comment lines, spaces around fields) must not
+//! change a byte of the results; an acquisition clock that counts Unix seconds must move
+//! every output time by its offset and nothing else.
+
+mod common;
+
+use common::*;
+use pignav_core::runfolder::{read_all, FeatureOut, JunctionRow, TrajectoryRow};
+use std::path::Path;
+use std::time::Duration;
+
+const LIMIT: Duration = Duration::from_secs(25);
+
+/// The sensor and marker files a recorder writes (truth files are the scorer's).
+const SENSOR_FILES: [&str; 4] = ["imu.csv", "odometer.csv", "agm.csv", "features.csv"];
+
+/// 2025-12-14T00:00:00Z in Unix seconds: a GPS-disciplined acquisition clock.
+const UNIX_OFFSET_S: f64 = 1_765_670_400.0;
+
+/// Columns that hold acquisition-clock time, in any run-folder file.
+const TIME_COLUMNS: [&str; 3] = ["t", "t_start", "t_end"];
+
+fn copy_dir(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for e in std::fs::read_dir(from).unwrap() {
+        let e = e.unwrap();
+        std::fs::copy(e.path(), to.join(e.file_name())).unwrap();
+    }
+}
+
+/// Rewrites `file` of `run` line by line: `f(line_index, line)` returns its new text.
+fn rewrite(run: &Path, file: &str, f: impl Fn(usize, &str) -> String) {
+    let p = run.join(file);
+    let text = std::fs::read_to_string(&p).unwrap();
+    let out: String = text.lines().enumerate().map(|(i, l)| f(i, l)).collect();
+    std::fs::write(&p, out).unwrap();
+}
+
+#[test]
+fn a_recorders_own_csv_dialect_gives_the_same_bytes() {
+    // CRLF line ends, a comment line before the header and another among the rows, a
+    // space after every comma and one before the line end: all of it is the CSV dialect
+    // of FORMATS.md, none of it is what our simulator writes.
+    let dir = tempfile::tempdir().unwrap();
+    let run = simulate(dir.path(), "e2e_scenario.toml", 21);
+    let foreign = dir.path().join("foreign_run");
+    copy_dir(&run, &foreign);
+    for file in SENSOR_FILES {
+        rewrite(&foreign, file, |i, line| {
+            let spaced = line.split(',').collect::<Vec<_>>().join(", ");
+            let comment = match i {
+                0 => "# exported by another logger, v3.2\r\n",
+                5 => "# operator note: PIG left the launcher trap\r\n",
+                _ => "",
+            };
+            format!("{comment}{spaced} \r\n")
+        });
+    }
+    let ours = dir.path().join("ours");
+    let theirs = dir.path().join("theirs");
+    run_ok(&run, &ours, "threads", &["--quiet"], LIMIT);
+    run_ok(&foreign, &theirs, "threads", &["--quiet"], LIMIT);
+    assert_same_results(&ours, &theirs, "foreign CSV dialect vs our simulator's");
+}
+
+/// Adds `offset_s` to every time column of a CSV line (`header` names the columns).
+fn shift_times(line: &str, header: &[String], offset_s: f64) -> String {
+    let fields: Vec<String> = line
+        .split(',')
+        .zip(header)
+        .map(|(v, name)| {
+            if TIME_COLUMNS.contains(&name.as_str()) {
+                let t: f64 = v.parse().unwrap();
+                format!("{}", t + offset_s)
+            } else {
+                v.to_string()
+            }
+        })
+        .collect();
+    fields.join(",") + "\n"
+}
+
+/// Moves the whole run folder to a clock that starts at `offset_s`.
+fn shift_run_clock(run: &Path, offset_s: f64) {
+    for e in std::fs::read_dir(run).unwrap() {
+        let name = e.unwrap().file_name().to_string_lossy().into_owned();
+        if !name.ends_with(".csv") {
+            continue;
+        }
+        let text = std::fs::read_to_string(run.join(&name)).unwrap();
+        let header: Vec<String> = text
+            .lines()
+            .next()
+            .unwrap()
+            .split(',')
+            .map(str::to_owned)
+            .collect();
+        rewrite(run, &name, |i, line| {
+            if i == 0 {
+                format!("{line}\n")
+            } else {
+                shift_times(line, &header, offset_s)
+            }
+        });
+    }
+    let p = run.join("run.toml");
+    let mut config: toml::Table = std::fs::read_to_string(&p).unwrap().parse().unwrap();
+    if let Some(end) = config.get_mut("end").and_then(toml::Value::as_table_mut) {
+        if let Some(t) = end.get("t").and_then(toml::Value::as_float) {
+            end.insert("t".into(), toml::Value::Float(t + offset_s));
+        }
+    }
+    std::fs::write(&p, toml::to_string(&config).unwrap()).unwrap();
+}
+
+/// Horizontal and vertical distance (m) between two rows, on a local grid.
+fn position_gap_m(a: &TrajectoryRow, b: &TrajectoryRow) -> f64 {
+    const M_PER_DEG_LAT: f64 = 111_132.0;
+    let m_per_deg_lon = M_PER_DEG_LAT * a.lat.to_radians().cos();
+    let dn = (a.lat - b.lat) * M_PER_DEG_LAT;
+    let de = (a.lon - b.lon) * m_per_deg_lon;
+    let dd = a.h - b.h;
+    (dn * dn + de * de + dd * dd).sqrt()
+}
+
+#[test]
+fn unix_time_stamps_move_every_output_time_by_the_offset_and_nothing_else() {
+    // A double near 1.77e9 s resolves 0.24 µs, so the sensor times themselves move by up
+    // to that much when written; a stage that kept absolute time in f32 or in integer
+    // milliseconds, or took differences of large times carelessly, would move far more.
+    let dir = tempfile::tempdir().unwrap();
+    let run = simulate(dir.path(), "e2e_scenario.toml", 22);
+    let unix = dir.path().join("unix_run");
+    copy_dir(&run, &unix);
+    shift_run_clock(&unix, UNIX_OFFSET_S);
+    let ours = dir.path().join("ours");
+    let theirs = dir.path().join("theirs");
+    run_ok(&run, &ours, "threads", &["--quiet"], LIMIT);
+    run_ok(&unix, &theirs, "threads", &["--quiet"], LIMIT);
+
+    // Two ulps of 1.77e9 s, and a tenth of a millimetre of position: far below any
+    // error budget, far above what rounding the inputs' times to 0.24 µs does (seen:
+    // 0.1 µs and 0.08 mm on pipeline-short).
+    const TIME_TOLERANCE_S: f64 = 5e-7;
+    const POSITION_TOLERANCE_M: f64 = 1e-3;
+    for file in ["trajectory.csv", "smoothed.csv"] {
+        let a = read_all::<TrajectoryRow>(&ours.join(file)).unwrap();
+        let b = read_all::<TrajectoryRow>(&theirs.join(file)).unwrap();
+        assert_eq!(a.len(), b.len(), "{file}: epochs");
+        for (x, y) in a.iter().zip(&b) {
+            let dt = (y.t - UNIX_OFFSET_S - x.t).abs();
+            assert!(
+                dt < TIME_TOLERANCE_S,
+                "{file} t = {}: moved {dt} s off the offset",
+                x.t
+            );
+            let gap = position_gap_m(x, y);
+            assert!(
+                gap < POSITION_TOLERANCE_M,
+                "{file} t = {}: position {gap} m apart",
+                x.t
+            );
+            assert!(
+                (x.distance - y.distance).abs() < POSITION_TOLERANCE_M,
+                "{file} t = {}",
+                x.t
+            );
+        }
+    }
+    let a = read_all::<JunctionRow>(&ours.join("junctions.csv")).unwrap();
+    let b = read_all::<JunctionRow>(&theirs.join("junctions.csv")).unwrap();
+    assert_eq!(a.len(), b.len(), "junctions");
+    assert!(!a.is_empty(), "the scenario has welds to detect");
+    for (x, y) in a.iter().zip(&b) {
+        assert!((y.t_start - UNIX_OFFSET_S - x.t_start).abs() < TIME_TOLERANCE_S);
+        assert!((y.t_end - UNIX_OFFSET_S - x.t_end).abs() < TIME_TOLERANCE_S);
+    }
+    let a = read_all::<FeatureOut>(&ours.join("features.csv")).unwrap();
+    let b = read_all::<FeatureOut>(&theirs.join("features.csv")).unwrap();
+    assert_eq!(a.len(), b.len(), "features");
+    for (x, y) in a.iter().zip(&b) {
+        assert_eq!(x.id, y.id);
+        assert!(
+            (y.t - UNIX_OFFSET_S - x.t).abs() < TIME_TOLERANCE_S,
+            "feature {}",
+            x.id
+        );
+    }
+}
