@@ -58,7 +58,8 @@ struct Inputs {
     ekf_epoch: Ekf,
     /// Nav state and wheel distances at that epoch.
     nav_epoch: NavState,
-    wheels_epoch: Vec<f64>,
+    /// The odometer sample (t_s, distances) the snapshot epoch updates with.
+    wheels_epoch: (f64, Vec<f64>),
     /// EKF right after that epoch closed, and the index into `nav_inc` of the next sample.
     ekf_after: Ekf,
     next_sample: usize,
@@ -109,7 +110,7 @@ fn build_inputs() -> Inputs {
     let mut ekf = Ekf::new(FilterConfig::default(), &run.config, &nav0).expect("ekf");
     let mut nav_inc = Vec::with_capacity(increments.len());
     let mut sd_at = None;
-    let mut snap: Option<(Ekf, NavState, Vec<f64>)> = None;
+    let mut snap: Option<(Ekf, NavState, (f64, Vec<f64>))> = None;
     let mut after: Option<(Ekf, usize)> = None;
     let mut odo_i = 0usize;
     for (k, inc) in increments.iter().enumerate() {
@@ -127,15 +128,16 @@ fn build_inputs() -> Inputs {
             odo_i += 1;
         }
         let d = odometer[odo_i].distances().to_vec();
+        let d_t_s = odometer[odo_i].t;
         let take_snapshot = snap.is_none() && nav.t_s >= SNAPSHOT_T_S;
         if take_snapshot {
-            snap = Some((ekf.clone(), nav, d.clone()));
+            snap = Some((ekf.clone(), nav, (d_t_s, d.clone())));
         }
         if nav.t_s <= STATIC_S {
             ekf.update_static(&nav);
         } else {
             ekf.update_nhc(&nav);
-            ekf.update_odometer(&nav, &d);
+            ekf.update_odometer(&nav, d_t_s, &d);
             ekf.update_junction_hold(&nav, Phase::Straight { segment: 1 });
         }
         let c = ekf.feedback();
@@ -240,7 +242,7 @@ fn filter(c: &mut Criterion) {
     });
     g.bench_function("update_odometer", |b| {
         batched(b, &|e| {
-            black_box(e.update_odometer(&nav, &inp.wheels_epoch));
+            black_box(e.update_odometer(&nav, inp.wheels_epoch.0, &inp.wheels_epoch.1));
         })
     });
     g.bench_function("update_position", |b| {

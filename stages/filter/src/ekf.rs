@@ -119,7 +119,48 @@ impl MotionAccum {
     fn mean_rate(&self) -> Vector3<f64> {
         Vector3::from(self.dtheta) / self.dt_s
     }
+    fn plus(&self, o: &MotionAccum) -> MotionAccum {
+        MotionAccum {
+            dt_s: self.dt_s + o.dt_s,
+            vb_dt: std::array::from_fn(|i| self.vb_dt[i] + o.vb_dt[i]),
+            dtheta: std::array::from_fn(|i| self.dtheta[i] + o.dtheta[i]),
+        }
+    }
+    /// The share `f` of the interval, the motion taken as uniform inside one IMU step.
+    fn scaled(&self, f: f64) -> MotionAccum {
+        MotionAccum {
+            dt_s: self.dt_s * f,
+            vb_dt: self.vb_dt.map(|v| v * f),
+            dtheta: self.dtheta.map(|v| v * f),
+        }
+    }
 }
+
+/// The INS motion of one IMU step, ending at `t_end_s`.
+#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize)]
+pub(crate) struct MotionStep {
+    pub(crate) t_end_s: f64,
+    pub(crate) motion: MotionAccum,
+}
+
+impl MotionStep {
+    pub(crate) fn t_start_s(&self) -> f64 {
+        self.t_end_s - self.motion.dt_s
+    }
+    /// (the part up to `t_s`, the part after it).
+    fn split_at(&self, t_s: f64) -> (MotionAccum, MotionStep) {
+        let f = ((t_s - self.t_start_s()) / self.motion.dt_s).clamp(0.0, 1.0);
+        let rest = MotionStep {
+            t_end_s: self.t_end_s,
+            motion: self.motion.scaled(1.0 - f),
+        };
+        (self.motion.scaled(f), rest)
+    }
+}
+
+/// IMU steps kept between odometer samples before the oldest are merged (32 s at 1 kHz):
+/// only the newest steps are ever split, at the time of an odometer sample.
+pub(crate) const MAX_MOTION_STEPS: usize = 1 << 15;
 
 /// The pitch/heading held in the current straight segment.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -129,11 +170,64 @@ pub struct Hold {
     pub heading_rad: f64,
 }
 
-/// Odometer bookkeeping between odometer updates.
+/// Odometer bookkeeping between odometer updates: the sample the next interval starts at
+/// and the INS motion since, step by step, so that an interval runs from one real
+/// odometer sample to another whatever the odometer's rate (interpolating the wheel
+/// distances to epoch times instead put a 1 Hz odometer's interpolation error of
+/// a·T²/8 ≈ 4 cm into every speed).
 #[derive(Debug, Clone, Default, Serialize, Deserialize)]
 pub(crate) struct OdoState {
-    pub(crate) last_distances_m: Option<Vec<f64>>,
-    pub(crate) motion: MotionAccum,
+    /// (t_s, wheel distances) of the sample the pending interval starts at.
+    pub(crate) last_sample: Option<(f64, Vec<f64>)>,
+    pub(crate) steps: std::collections::VecDeque<MotionStep>,
+}
+
+impl OdoState {
+    pub(crate) fn push_step(&mut self, t_end_s: f64, motion: MotionAccum) {
+        if self.last_sample.is_none() {
+            return;
+        }
+        self.steps.push_back(MotionStep { t_end_s, motion });
+        if self.steps.len() > MAX_MOTION_STEPS {
+            if let (Some(a), Some(b)) = (self.steps.pop_front(), self.steps.pop_front()) {
+                self.steps.push_front(MotionStep {
+                    t_end_s: b.t_end_s,
+                    motion: a.motion.plus(&b.motion),
+                });
+            }
+        }
+    }
+
+    /// The INS motion from the pending interval's start up to `t_s`.
+    pub(crate) fn motion_until(&self, t_s: f64) -> MotionAccum {
+        let mut sum = MotionAccum::default();
+        for step in &self.steps {
+            if step.t_end_s <= t_s {
+                sum = sum.plus(&step.motion);
+            } else {
+                if step.t_start_s() < t_s {
+                    sum = sum.plus(&step.split_at(t_s).0);
+                }
+                break;
+            }
+        }
+        sum
+    }
+
+    /// Starts the next interval at the sample (`t_s`, `distances_m`).
+    pub(crate) fn restart_at(&mut self, t_s: f64, distances_m: &[f64]) {
+        while let Some(step) = self.steps.front().copied() {
+            if step.t_end_s <= t_s {
+                self.steps.pop_front();
+            } else {
+                if step.t_start_s() < t_s {
+                    self.steps[0] = step.split_at(t_s).1;
+                }
+                break;
+            }
+        }
+        self.last_sample = Some((t_s, distances_m.to_vec()));
+    }
 }
 
 /// The error-state EKF.
@@ -463,7 +557,9 @@ impl Ekf {
         }
         let vb = c.tr_mul(&nav.v_ned_mps);
         self.epoch_motion.add(&vb, inc);
-        self.odo.motion.add(&vb, inc);
+        let mut step = MotionAccum::default();
+        step.add(&vb, inc);
+        self.odo.push_step(nav.t_s, step);
         self.distance_m += nav.v_ned_mps.norm() * inc.dt_s;
         self.last_nav = *nav;
         // 1 ns of slack: ten 400 Hz steps sum to 0.025 s only to rounding.
@@ -675,28 +771,37 @@ impl Ekf {
         rep
     }
 
-    /// Odometer update from cumulative wheel distances (m) at the epoch time. Every
-    /// `odometer_interval_s` it compares each wheel's mean speed (scale-corrected) with
-    /// the INS mean forward speed at that wheel; slipping wheels are excluded first.
-    pub fn update_odometer(&mut self, nav: &NavState, wheel_distances_m: &[f64]) -> UpdateReport {
+    /// Odometer update from the latest odometer sample: cumulative wheel distances (m)
+    /// at `t_sample_s`, at or before the epoch. Once a sample lies `odometer_interval_s`
+    /// after the one the interval started at, it compares each wheel's mean speed
+    /// (scale-corrected) between the two samples with the INS mean forward speed at that
+    /// wheel over the same interval; slipping wheels are excluded first.
+    pub fn update_odometer(
+        &mut self,
+        nav: &NavState,
+        t_sample_s: f64,
+        wheel_distances_m: &[f64],
+    ) -> UpdateReport {
         self.note_update_time();
         let mut rep = UpdateReport::none();
         let wheels = wheel_distances_m.len().min(MAX_FILTER_WHEELS);
-        let Some(last) = self.odo.last_distances_m.clone() else {
-            self.odo = OdoState {
-                last_distances_m: Some(wheel_distances_m[..wheels].to_vec()),
-                motion: MotionAccum::default(),
-            };
+        let Some((t0_s, last)) = self.odo.last_sample.clone() else {
+            self.odo.restart_at(t_sample_s, &wheel_distances_m[..wheels]);
             return rep;
         };
-        let m = self.odo.motion;
-        if m.dt_s < self.cfg.odometer_interval_s - 1e-9 || last.len() != wheels {
-            if last.len() != wheels {
-                self.odo.last_distances_m = Some(wheel_distances_m[..wheels].to_vec());
-            }
+        if last.len() != wheels {
+            self.odo.restart_at(t_sample_s, &wheel_distances_m[..wheels]);
             return rep;
         }
-        let t = m.dt_s;
+        if t_sample_s - t0_s < self.cfg.odometer_interval_s - 1e-9 {
+            return rep;
+        }
+        let m = self.odo.motion_until(t_sample_s);
+        if m.dt_s <= 0.0 {
+            self.odo.restart_at(t_sample_s, &wheel_distances_m[..wheels]);
+            return rep;
+        }
+        let t = t_sample_s - t0_s;
         let w_mean = m.mean_rate();
         let vb = m.mean_body_velocity();
         let mut speeds = Vec::with_capacity(wheels);
@@ -727,10 +832,7 @@ impl Ekf {
             rep.rows_rejected += sub.rows_rejected;
             rep.nis = sub.nis;
         }
-        self.odo = OdoState {
-            last_distances_m: Some(wheel_distances_m[..wheels].to_vec()),
-            motion: MotionAccum::default(),
-        };
+        self.odo.restart_at(t_sample_s, &wheel_distances_m[..wheels]);
         rep
     }
 

@@ -16,6 +16,7 @@ pub mod config;
 pub mod ekf;
 pub mod junction;
 pub mod model;
+pub mod odometer;
 pub mod offline;
 pub mod online;
 pub mod record;

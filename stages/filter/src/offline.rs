@@ -9,6 +9,7 @@
 
 use crate::ekf::{Ekf, FilterStats};
 use crate::junction::{JunctionSpan, SegmentTracker};
+use crate::odometer::{interpolate, wheel_fix, WheelFix};
 use crate::record::EpochRecord;
 use crate::{FilterConfig, FilterError};
 use pignav_core::imu::IncrementBuilder;
@@ -89,8 +90,9 @@ impl OdoInterp {
         }
     }
 
-    /// Distances at `t_s`, `None` before the first or after the last sample.
-    fn at(&mut self, t_s: f64) -> Result<Option<[f64; MAX_WHEELS]>, FilterError> {
+    /// Distances at `t_s` (interpolated) and the fix the odometer update uses
+    /// ([`wheel_fix`]); `None` before the first or after the last sample.
+    fn at(&mut self, t_s: f64, epoch_s: f64) -> Result<Option<([f64; MAX_WHEELS], WheelFix)>, FilterError> {
         while !self.done && self.next.is_none_or(|n| n.t < t_s) {
             match self.reader.next() {
                 Some(r) => {
@@ -101,17 +103,15 @@ impl OdoInterp {
             }
         }
         let (Some(a), Some(b)) = (self.prev, self.next) else {
-            return Ok(self.next.filter(|n| n.t == t_s).map(|n| n.d));
+            return Ok(self
+                .next
+                .filter(|n| n.t == t_s)
+                .map(|n| (n.d, WheelFix { t_s, d: n.d })));
         };
         if t_s < a.t || t_s > b.t {
             return Ok(None);
         }
-        let f = if b.t > a.t { (t_s - a.t) / (b.t - a.t) } else { 1.0 };
-        let mut d = [0.0; MAX_WHEELS];
-        for (i, v) in d.iter_mut().enumerate().take(a.wheels) {
-            *v = a.d[i] + f * (b.d[i] - a.d[i]);
-        }
-        Ok(Some(d))
+        Ok(Some((interpolate(&a, &b, t_s), wheel_fix(&a, &b, t_s, epoch_s))))
     }
 }
 
@@ -186,7 +186,8 @@ pub fn run_offline_streaming(
         let nav = *sd.state();
         let t = nav.t_s;
         let mut reference = false;
-        let d = odo.at(t)?;
+        let fix = odo.at(t, cfg.epoch_s)?;
+        let d = fix.map(|(d, _)| d);
         let standstill = match (d, prev_d) {
             (Some(a), Some(b)) => {
                 (0..wheels).all(|i| (a[i] - b[i]).abs() < cfg.standstill_speed_mps * cfg.epoch_s)
@@ -214,8 +215,8 @@ pub fn run_offline_streaming(
                 ekf.update_static(&nav);
             } else {
                 ekf.update_nhc(&nav);
-                if let Some(d) = d {
-                    ekf.update_odometer(&nav, &d[..wheels]);
+                if let Some((_, f)) = fix {
+                    ekf.update_odometer(&nav, f.t_s, &f.d[..wheels]);
                 }
             }
             if let Some(tr) = tracker.as_mut() {

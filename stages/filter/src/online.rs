@@ -22,6 +22,7 @@
 
 use crate::ekf::Ekf;
 use crate::junction::{JunctionSpan, Phase, SegmentTracker};
+use crate::odometer::{interpolate, wheel_fix, WheelFix};
 use crate::record::EpochRecord;
 use crate::state::{Vector, ATT, BA, BG, POS, VEL};
 use crate::{FilterConfig, FilterError};
@@ -304,18 +305,15 @@ impl OnlineFilter {
         });
     }
 
-    fn wheels_at(&mut self, t_s: f64) -> Option<[f64; MAX_WHEELS]> {
+    /// Distances at `t_s` (interpolated) and the fix the odometer update uses
+    /// ([`wheel_fix`]), as the offline driver's `OdoInterp::at`.
+    fn wheels_at(&mut self, t_s: f64) -> Option<([f64; MAX_WHEELS], WheelFix)> {
         while self.odometer.len() > 2 && self.odometer[1].t <= t_s {
             self.odometer.pop_front();
         }
         let a = self.odometer.front()?;
         let b = self.odometer.get(1).filter(|b| b.t >= t_s && a.t <= t_s)?;
-        let f = if b.t > a.t { (t_s - a.t) / (b.t - a.t) } else { 1.0 };
-        let mut d = [0.0; MAX_WHEELS];
-        for (i, v) in d.iter_mut().enumerate().take(self.wheels) {
-            *v = a.d[i] + f * (b.d[i] - a.d[i]);
-        }
-        Some(d)
+        Some((interpolate(a, b, t_s), wheel_fix(a, b, t_s, self.cfg.epoch_s)))
     }
 
     fn phase(&mut self, t_s: f64) -> Phase {
@@ -365,7 +363,8 @@ impl OnlineFilter {
     /// absolute position reference was used.
     fn epoch_updates(&mut self, nav: &NavState, unclassified: bool) -> bool {
         let t = nav.t_s;
-        let d = self.wheels_at(t);
+        let fix = self.wheels_at(t);
+        let d = fix.map(|(d, _)| d);
         let phase = if unclassified {
             Phase::Junction
         } else {
@@ -405,8 +404,8 @@ impl OnlineFilter {
                 ekf.update_static(nav);
             } else {
                 ekf.update_nhc(nav);
-                if let Some(d) = d {
-                    ekf.update_odometer(nav, &d[..wheels]);
+                if let Some((_, f)) = fix {
+                    ekf.update_odometer(nav, f.t_s, &f.d[..wheels]);
                 }
             }
             if self.use_junctions {

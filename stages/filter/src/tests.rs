@@ -349,7 +349,7 @@ fn a_slipping_wheel_is_excluded_and_counted() {
         d[0] += 0.1;
         d[1] += 0.1;
         d[2] += if epoch >= 10 { 0.15 } else { 0.1 };
-        let rep = ekf.update_odometer(&nav, &d);
+        let rep = ekf.update_odometer(&nav, nav.t_s, &d);
         slips += rep.rows_rejected;
         let c = ekf.feedback();
         nav = nav.corrected(&c);
@@ -419,7 +419,7 @@ fn freeze_thaw_is_bit_identical() {
         d[0] += 0.101;
         d[1] += 0.099;
         ekf.update_nhc(nav);
-        ekf.update_odometer(nav, d);
+        ekf.update_odometer(nav, nav.t_s, d);
         ekf.update_junction_hold(nav, Phase::Straight { segment: 0 });
         let c = ekf.feedback();
         *nav = nav.corrected(&c);
@@ -722,4 +722,54 @@ fn a_propagation_interval_outside_zero_to_the_epoch_is_refused() {
             "{e}"
         );
     }
+}
+
+/// IMU steps of 10 ms at 1 m/s forward, turning at 0.1 rad/s, ending at 10.01, 10.02, …
+fn steps_at_one_mps(odo: &mut crate::ekf::OdoState, n: usize) {
+    for k in 1..=n {
+        let m = crate::ekf::MotionAccum {
+            dt_s: 0.01,
+            vb_dt: [0.01, 0.0, 0.0],
+            dtheta: [0.0, 0.0, 0.001],
+        };
+        odo.push_step(10.0 + 0.01 * k as f64, m);
+    }
+}
+
+#[test]
+fn odometer_intervals_split_imu_steps_at_sample_times_and_keep_the_rest() {
+    let mut odo = crate::ekf::OdoState::default();
+    steps_at_one_mps(&mut odo, 10);
+    assert!(
+        odo.steps.is_empty(),
+        "nothing is kept before the first odometer sample"
+    );
+    odo.restart_at(10.0, &[0.0]);
+    steps_at_one_mps(&mut odo, 100);
+    // 10.0 → 10.255: 25 whole steps and half of the 26th.
+    let m = odo.motion_until(10.255);
+    assert!((m.dt_s - 0.255).abs() < 1e-12, "{}", m.dt_s);
+    assert!((m.vb_dt[0] - 0.255).abs() < 1e-12 && (m.dtheta[2] - 0.0255).abs() < 1e-12);
+    // The next interval starts at the sample: the other half of that step stays.
+    odo.restart_at(10.255, &[0.255]);
+    let rest = odo.motion_until(11.0);
+    assert!((rest.dt_s - 0.745).abs() < 1e-12, "{}", rest.dt_s);
+    assert!((odo.steps[0].t_start_s() - 10.255).abs() < 1e-12);
+    assert_eq!(odo.last_sample, Some((10.255, vec![0.255])));
+}
+
+#[test]
+fn a_long_wait_for_the_next_odometer_sample_keeps_memory_bounded_and_the_sums_exact() {
+    let mut odo = crate::ekf::OdoState::default();
+    odo.restart_at(10.0, &[0.0]);
+    let n = crate::ekf::MAX_MOTION_STEPS + 5_000;
+    steps_at_one_mps(&mut odo, n);
+    assert!(odo.steps.len() <= crate::ekf::MAX_MOTION_STEPS);
+    let m = odo.motion_until(f64::INFINITY);
+    let want = 0.01 * n as f64;
+    assert!(
+        (m.dt_s - want).abs() < 1e-9 && (m.vb_dt[0] - want).abs() < 1e-9,
+        "{}",
+        m.dt_s
+    );
 }

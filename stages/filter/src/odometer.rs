@@ -1,0 +1,70 @@
+//! The wheel distances an epoch's updates use, from the odometer samples around the
+//! epoch time. One place for both drivers (offline and online), so they make the same
+//! calls bit for bit.
+
+use pignav_core::runfolder::{OdometerRecord, MAX_WHEELS};
+
+/// Wheel distances at a time.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct WheelFix {
+    /// When the distances hold (s): the epoch time, or an odometer sample's time.
+    pub t_s: f64,
+    pub d: [f64; MAX_WHEELS],
+}
+
+/// Linear interpolation of the cumulative distances of `a` and `b` (a.t <= t_s <= b.t).
+pub fn interpolate(a: &OdometerRecord, b: &OdometerRecord, t_s: f64) -> [f64; MAX_WHEELS] {
+    let f = if b.t > a.t { (t_s - a.t) / (b.t - a.t) } else { 1.0 };
+    let mut d = [0.0; MAX_WHEELS];
+    for (i, v) in d.iter_mut().enumerate().take(a.wheels) {
+        *v = a.d[i] + f * (b.d[i] - a.d[i]);
+    }
+    d
+}
+
+/// The distances the odometer update of the epoch at `t_s` uses, between the samples
+/// `a` and `b` that bracket it. A dense odometer (samples at most `epoch_s` apart) is
+/// interpolated to the epoch time: its interpolation error a·T²/8 is below 0.4 mm at
+/// 0.3 m/s² and T = 0.1 s, and the average of two samples is a little less noisy than one.
+/// A sparser one gives its last real sample at or before `t_s`: a 1 Hz odometer
+/// interpolated to 10 Hz epochs put ~4 cm of interpolation error into every interval end
+/// (smoothed horizontal rms 2.3 m against 0.04 m on pipeline-short).
+pub fn wheel_fix(a: &OdometerRecord, b: &OdometerRecord, t_s: f64, epoch_s: f64) -> WheelFix {
+    if b.t - a.t <= epoch_s + 1e-9 {
+        WheelFix {
+            t_s,
+            d: interpolate(a, b, t_s),
+        }
+    } else if b.t <= t_s {
+        WheelFix { t_s: b.t, d: b.d }
+    } else {
+        WheelFix { t_s: a.t, d: a.d }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn rec(t: f64, d1: f64) -> OdometerRecord {
+        let mut d = [0.0; MAX_WHEELS];
+        d[0] = d1;
+        d[1] = 2.0 * d1;
+        OdometerRecord { t, wheels: 2, d }
+    }
+
+    #[test]
+    fn a_dense_odometer_is_interpolated_to_the_epoch_time() {
+        let f = wheel_fix(&rec(10.0, 5.0), &rec(10.01, 5.01), 10.0025, 0.1);
+        assert_eq!(f.t_s, 10.0025);
+        assert!((f.d[0] - 5.0025).abs() < 1e-12 && (f.d[1] - 10.005).abs() < 1e-12);
+        assert_eq!(f.d[2], 0.0, "only the record's wheels");
+    }
+
+    #[test]
+    fn a_sparse_odometer_gives_its_last_sample_at_or_before_the_epoch() {
+        let (a, b) = (rec(10.0, 5.0), rec(11.0, 6.0));
+        assert_eq!(wheel_fix(&a, &b, 10.7, 0.1), WheelFix { t_s: 10.0, d: a.d });
+        assert_eq!(wheel_fix(&a, &b, 11.0, 0.1), WheelFix { t_s: 11.0, d: b.d });
+    }
+}
