@@ -188,3 +188,59 @@ fn unix_time_stamps_move_every_output_time_by_the_offset_and_nothing_else() {
         );
     }
 }
+
+/// Keeps the odometer rows at which wheel 1 has rolled `step_m` since the last kept row,
+/// as a distance-triggered logger writes them, plus the first and the last row.
+fn trigger_odometer_by_distance(run: &Path, step_m: f64) -> usize {
+    let p = run.join("odometer.csv");
+    let text = std::fs::read_to_string(&p).unwrap();
+    let lines: Vec<&str> = text.lines().collect();
+    let d1 = |l: &str| l.split(',').nth(1).unwrap().parse::<f64>().unwrap();
+    let mut out = vec![lines[0], lines[1]];
+    let mut last_m = d1(lines[1]);
+    for l in &lines[2..lines.len() - 1] {
+        if d1(l) - last_m >= step_m {
+            out.push(l);
+            last_m = d1(l);
+        }
+    }
+    out.push(lines[lines.len() - 1]);
+    std::fs::write(&p, out.join("\n") + "\n").unwrap();
+    out.len() - 1
+}
+
+#[test]
+fn a_distance_triggered_odometer_that_logs_nothing_at_rest_does_not_stall_the_engine() {
+    // A logger that writes a row per 5 cm of wheel travel writes none in the launcher
+    // (30 s) and none at a stall. The filter used to wait for the row after each epoch;
+    // the mechanization waited for the filter's corrections (4 s of feedback delay) and
+    // the ingest for the mechanization, so the run never ended. Now an epoch whose next
+    // row is more than an epoch away goes on with the last row, in both modes alike.
+    let _g = serial();
+    let dir = tempfile::tempdir().unwrap();
+    let run = simulate(dir.path(), "e2e_scenario.toml", 23);
+    let triggered = dir.path().join("triggered_run");
+    copy_dir(&run, &triggered);
+    let rows = trigger_odometer_by_distance(&triggered, 0.05);
+    assert!((500..2000).contains(&rows), "{rows} rows for ~52 m");
+    let dense = dir.path().join("dense");
+    let threads = dir.path().join("triggered_threads");
+    let processes = dir.path().join("triggered_processes");
+    run_ok(&run, &dense, "threads", &["--quiet"], LIMIT);
+    run_ok(&triggered, &threads, "threads", &["--quiet"], LIMIT);
+    run_ok(&triggered, &processes, "processes", &["--quiet"], LIMIT);
+    assert_same_results(&threads, &processes, "triggered odometer, processes vs threads");
+
+    // The rows carry the same distances at their own times, only fewer of them: the
+    // smoothed track may move by centimetres, not by the metres of a broken update.
+    let a = read_all::<TrajectoryRow>(&dense.join("smoothed.csv")).unwrap();
+    let b = read_all::<TrajectoryRow>(&threads.join("smoothed.csv")).unwrap();
+    assert_eq!(a.len(), b.len(), "epochs");
+    let worst_m = a
+        .iter()
+        .zip(&b)
+        .map(|(x, y)| position_gap_m(x, y))
+        .fold(0.0, f64::max);
+    eprintln!("smoothed, 5 cm-triggered against 100 Hz odometer: worst gap {worst_m:.3} m");
+    assert!(worst_m < 0.1, "worst gap {worst_m} m");
+}

@@ -42,6 +42,30 @@ pub fn wheel_fix(a: &OdometerRecord, b: &OdometerRecord, t_s: f64, epoch_s: f64)
     }
 }
 
+/// What an epoch at `t_s` knows of the wheels: the interpolated distances (for the
+/// standstill test) when a sample follows within `epoch_s`, and the fix for the odometer
+/// update.
+pub type EpochWheels = (Option<[f64; MAX_WHEELS]>, WheelFix);
+
+/// The epoch at `t_s` given `a`, the last sample at or before it, and `b`, the next one
+/// (None: none follows). When the next sample is more than `epoch_s` away (a gap in the
+/// odometer stream, a distance-triggered logger at a stall, or the stream has ended), the
+/// epoch goes on with `a` alone and no standstill test: waiting for `b` could stall the
+/// feedback loop for as long as the gap lasts. Both drivers decide this from the data
+/// alone, so they agree whatever the message timing.
+pub fn epoch_wheels(a: &OdometerRecord, b: Option<&OdometerRecord>, t_s: f64, epoch_s: f64) -> EpochWheels {
+    match b {
+        Some(b) if b.t - t_s <= epoch_s + GAP_SLACK_S => {
+            (Some(interpolate(a, b, t_s)), wheel_fix(a, b, t_s, epoch_s))
+        }
+        _ => (None, WheelFix { t_s: a.t, d: a.d }),
+    }
+}
+
+/// Rounding slack of the gap test: the online driver proves a gap only when it knows
+/// there is no sample before `t_s + epoch_s + GAP_SLACK_S`.
+pub const GAP_SLACK_S: f64 = 1e-9;
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -51,6 +75,23 @@ mod tests {
         d[0] = d1;
         d[1] = 2.0 * d1;
         OdometerRecord { t, wheels: 2, d }
+    }
+
+    #[test]
+    fn a_gap_in_the_stream_goes_on_with_the_last_sample_and_no_standstill_test() {
+        let (a, b) = (rec(10.0, 5.0), rec(40.0, 5.04));
+        assert_eq!(
+            epoch_wheels(&a, Some(&b), 10.05, 0.1),
+            (None, WheelFix { t_s: 10.0, d: a.d })
+        );
+        assert_eq!(
+            epoch_wheels(&a, None, 10.05, 0.1),
+            (None, WheelFix { t_s: 10.0, d: a.d })
+        );
+        // Within an epoch of the next sample the epoch interpolates as usual.
+        let (d, fix) = epoch_wheels(&a, Some(&b), 39.95, 0.1);
+        assert!(d.is_some_and(|d| (d[0] - 5.03993).abs() < 1e-5));
+        assert_eq!(fix, WheelFix { t_s: 10.0, d: a.d });
     }
 
     #[test]

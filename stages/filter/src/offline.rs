@@ -9,7 +9,7 @@
 
 use crate::ekf::{Ekf, FilterStats};
 use crate::junction::{JunctionSpan, SegmentTracker};
-use crate::odometer::{interpolate, wheel_fix, WheelFix};
+use crate::odometer::{epoch_wheels, EpochWheels};
 use crate::record::EpochRecord;
 use crate::{FilterConfig, FilterError};
 use pignav_core::imu::IncrementBuilder;
@@ -90,10 +90,11 @@ impl OdoInterp {
         }
     }
 
-    /// Distances at `t_s` (interpolated) and the fix the odometer update uses
-    /// ([`wheel_fix`]); `None` before the first or after the last sample.
-    fn at(&mut self, t_s: f64, epoch_s: f64) -> Result<Option<([f64; MAX_WHEELS], WheelFix)>, FilterError> {
-        while !self.done && self.next.is_none_or(|n| n.t < t_s) {
+    /// What the epoch at `t_s` knows of the wheels ([`epoch_wheels`]); `None` before the
+    /// first sample.
+    fn at(&mut self, t_s: f64, epoch_s: f64) -> Result<Option<EpochWheels>, FilterError> {
+        // Read until the next sample lies after t_s: prev is then the last at or before.
+        while !self.done && self.next.is_none_or(|n| n.t <= t_s) {
             match self.reader.next() {
                 Some(r) => {
                     self.prev = self.next.take();
@@ -102,16 +103,12 @@ impl OdoInterp {
                 None => self.done = true,
             }
         }
-        let (Some(a), Some(b)) = (self.prev, self.next) else {
-            return Ok(self
-                .next
-                .filter(|n| n.t == t_s)
-                .map(|n| (n.d, WheelFix { t_s, d: n.d })));
-        };
-        if t_s < a.t || t_s > b.t {
-            return Ok(None);
-        }
-        Ok(Some((interpolate(&a, &b, t_s), wheel_fix(&a, &b, t_s, epoch_s))))
+        Ok(match (self.prev, self.next) {
+            // The stream ended at or before t_s.
+            (_, Some(n)) if n.t <= t_s => Some(epoch_wheels(&n, None, t_s, epoch_s)),
+            (Some(a), Some(b)) => Some(epoch_wheels(&a, Some(&b), t_s, epoch_s)),
+            _ => None,
+        })
     }
 }
 
@@ -187,7 +184,7 @@ pub fn run_offline_streaming(
         let t = nav.t_s;
         let mut reference = false;
         let fix = odo.at(t, cfg.epoch_s)?;
-        let d = fix.map(|(d, _)| d);
+        let d = fix.and_then(|(d, _)| d);
         let standstill = match (d, prev_d) {
             (Some(a), Some(b)) => {
                 (0..wheels).all(|i| (a[i] - b[i]).abs() < cfg.standstill_speed_mps * cfg.epoch_s)

@@ -22,7 +22,7 @@
 
 use crate::ekf::Ekf;
 use crate::junction::{JunctionSpan, Phase, SegmentTracker};
-use crate::odometer::{interpolate, wheel_fix, WheelFix};
+use crate::odometer::{epoch_wheels, EpochWheels, GAP_SLACK_S};
 use crate::record::EpochRecord;
 use crate::state::{Vector, ATT, BA, BG, POS, VEL};
 use crate::{FilterConfig, FilterError};
@@ -72,6 +72,12 @@ pub struct OnlineFilter {
     queue: VecDeque<NavItem>,
     odometer: VecDeque<OdometerRecord>,
     odometer_frontier_s: f64,
+    /// Every odometer sample before this time is in: the engine delivers an epoch's
+    /// odometer messages before the next epoch's nav batch, so when a nav batch of a new
+    /// epoch arrives, the samples before the last nav state of the earlier epochs are.
+    odometer_complete_s: f64,
+    /// (epoch, time) of the last nav state (or empty batch) received.
+    last_nav: Option<(u64, f64)>,
     agms: VecDeque<AgmRecord>,
     segments: SegmentTracker,
     junction_watermark_s: f64,
@@ -140,6 +146,8 @@ impl OnlineFilter {
             queue: VecDeque::new(),
             odometer: VecDeque::new(),
             odometer_frontier_s: f64::NEG_INFINITY,
+            odometer_complete_s: f64::NEG_INFINITY,
+            last_nav: None,
             agms: VecDeque::new(),
             segments: SegmentTracker::new(Vec::new(), margin),
             junction_watermark_s: if use_junctions {
@@ -174,8 +182,15 @@ impl OnlineFilter {
         samples: impl IntoIterator<Item = (NavState, ImuIncrement)>,
         out: &mut Vec<FilterOutput>,
     ) -> Result<(), FilterError> {
+        if let Some((e, t)) = self.last_nav {
+            if epoch > e {
+                self.odometer_complete_s = self.odometer_complete_s.max(t);
+            }
+        }
+        self.last_nav = Some((epoch, batch_t_s));
         let mut any = false;
         for (nav, inc) in samples {
+            self.last_nav = Some((epoch, nav.t_s));
             any = true;
             self.queue.push_back(NavItem {
                 epoch,
@@ -257,7 +272,8 @@ impl OnlineFilter {
     /// message batch size).
     fn ready(&self, t_s: f64) -> bool {
         self.finished_inputs
-            || (t_s + self.cfg.hold_margin_s <= self.junction_watermark_s && t_s <= self.odometer_frontier_s)
+            || (t_s + self.cfg.hold_margin_s <= self.junction_watermark_s
+                && (t_s <= self.odometer_frontier_s || self.odometer_gap_proven(t_s)))
     }
 
     fn drain(&mut self, out: &mut Vec<FilterOutput>) -> Result<(), FilterError> {
@@ -305,15 +321,29 @@ impl OnlineFilter {
         });
     }
 
-    /// Distances at `t_s` (interpolated) and the fix the odometer update uses
-    /// ([`wheel_fix`]), as the offline driver's `OdoInterp::at`.
-    fn wheels_at(&mut self, t_s: f64) -> Option<([f64; MAX_WHEELS], WheelFix)> {
+    /// What the epoch at `t_s` knows of the wheels, as the offline driver's
+    /// `OdoInterp::at`: `None` before the first sample, and while neither a sample after
+    /// `t_s` nor the proof that none comes within an epoch is in.
+    fn wheels_at(&mut self, t_s: f64) -> Option<EpochWheels> {
         while self.odometer.len() > 2 && self.odometer[1].t <= t_s {
             self.odometer.pop_front();
         }
-        let a = self.odometer.front()?;
-        let b = self.odometer.get(1).filter(|b| b.t >= t_s && a.t <= t_s)?;
-        Some((interpolate(a, b, t_s), wheel_fix(a, b, t_s, self.cfg.epoch_s)))
+        let a = self.odometer.front().filter(|a| a.t <= t_s)?;
+        let (a, b) = match self.odometer.get(1) {
+            Some(b) if b.t <= t_s => (b, None),
+            b => (a, b),
+        };
+        match b {
+            Some(b) => Some(epoch_wheels(a, Some(b), t_s, self.cfg.epoch_s)),
+            None if self.odometer_gap_proven(t_s) => Some(epoch_wheels(a, None, t_s, self.cfg.epoch_s)),
+            None => None,
+        }
+    }
+
+    /// No odometer sample comes within an epoch after `t_s`: every sample before
+    /// `odometer_complete_s` is in and none of them follows `t_s` (or the inputs ended).
+    fn odometer_gap_proven(&self, t_s: f64) -> bool {
+        self.finished_inputs || t_s + self.cfg.epoch_s + GAP_SLACK_S < self.odometer_complete_s
     }
 
     fn phase(&mut self, t_s: f64) -> Phase {
@@ -364,7 +394,7 @@ impl OnlineFilter {
     fn epoch_updates(&mut self, nav: &NavState, unclassified: bool) -> bool {
         let t = nav.t_s;
         let fix = self.wheels_at(t);
-        let d = fix.map(|(d, _)| d);
+        let d = fix.and_then(|(d, _)| d);
         let phase = if unclassified {
             Phase::Junction
         } else {
