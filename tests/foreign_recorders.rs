@@ -230,6 +230,10 @@ fn a_distance_triggered_odometer_that_logs_nothing_at_rest_does_not_stall_the_en
     run_ok(&triggered, &threads, "threads", &["--quiet"], LIMIT);
     run_ok(&triggered, &processes, "processes", &["--quiet"], LIMIT);
     assert_same_results(&threads, &processes, "triggered odometer, processes vs threads");
+    // The 30 s in the launcher without a row is logged and counted, a 100 Hz odometer has
+    // no gap.
+    assert!(counter(&counters(&threads), "ingest", "odometer_gaps") >= 1);
+    assert_eq!(counter(&counters(&dense), "ingest", "odometer_gaps"), 0);
 
     // The rows carry the same distances at their own times, only fewer of them: the
     // smoothed track may move by centimetres, not by the metres of a broken update.

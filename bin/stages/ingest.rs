@@ -169,6 +169,7 @@ impl StageLogic for IngestStage {
         let mut c = vec![
             ("imu_gaps".into(), stats.imu_gaps),
             ("imu_saturated".into(), stats.imu_saturated),
+            ("odometer_gaps".into(), stats.odometer_gaps),
         ];
         c.extend(self.replay.live_counters());
         c

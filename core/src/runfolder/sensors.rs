@@ -319,6 +319,11 @@ impl OdometerReader {
     pub fn wheels(&self) -> usize {
         self.wheels
     }
+
+    /// The file and 1-based line of the row last returned, for messages about its values.
+    pub fn path_and_line(&self) -> (&Path, u64) {
+        (self.rows.path(), self.rows.line())
+    }
 }
 
 impl Iterator for OdometerReader {

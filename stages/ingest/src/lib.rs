@@ -29,6 +29,15 @@ use std::collections::VecDeque;
 /// Saturated samples logged one by one; later ones are counted only.
 const SATURATED_LOGGED: u64 = 16;
 
+/// Odometer rows further apart than this are a gap, logged and counted: a dropout, or a
+/// distance-triggered logger at a stall. The filter goes on through it with the last row
+/// (pignav_filter::odometer), but the operator should know the wheels went unheard. A
+/// 1 Hz odometer is not a gap.
+pub const ODOMETER_GAP_S: f64 = 1.5;
+
+/// Odometer gaps logged one by one; later ones are counted only.
+const ODOMETER_GAPS_LOGGED: u64 = 16;
+
 /// Plausibility limits of one rates-form IMU sample (norms of the 3-vectors). The
 /// defaults equal the mechanization's limits on an increment's mean (`[mechanization]`
 /// `max_rate_rad_s`, `max_specific_force_mps2`), so a sample is refused exactly when an
@@ -126,6 +135,8 @@ pub struct IngestStats {
     pub first_gaps: Vec<ImuGap>,
     /// Rates-form samples beyond [`SampleLimits`], skipped (the increment bridges them).
     pub imu_saturated: u64,
+    /// Intervals between odometer rows longer than [`ODOMETER_GAP_S`].
+    pub odometer_gaps: u64,
 }
 
 /// Replays a run folder as a merged, time-ordered stream.
@@ -137,6 +148,7 @@ pub struct RunReplay {
     agms: VecDeque<AgmRecord>,
     next_imu: Option<ImuIncrement>,
     next_odometer: Option<OdometerRecord>,
+    last_odometer_t_s: Option<f64>,
     imu_done: bool,
     odometer_done: bool,
     stats: IngestStats,
@@ -160,6 +172,7 @@ impl RunReplay {
             agms: run.agms()?.into(),
             next_imu: None,
             next_odometer: None,
+            last_odometer_t_s: None,
             imu_done: false,
             odometer_done: false,
             stats: IngestStats::default(),
@@ -220,12 +233,29 @@ impl RunReplay {
             match self.odometer.next() {
                 None => self.odometer_done = true,
                 Some(rec) => {
+                    let rec = rec?;
                     self.stats.odometer_rows += 1;
-                    self.next_odometer = Some(rec?);
+                    self.note_odometer_gap(rec.t);
+                    self.next_odometer = Some(rec);
                 }
             }
         }
         Ok(())
+    }
+
+    /// Logs (the first few) and counts an interval to the odometer row at `t_s` longer
+    /// than [`ODOMETER_GAP_S`].
+    fn note_odometer_gap(&mut self, t_s: f64) {
+        if let Some(before) = self.last_odometer_t_s.replace(t_s) {
+            if t_s - before > ODOMETER_GAP_S {
+                self.stats.odometer_gaps += 1;
+                if self.stats.odometer_gaps <= ODOMETER_GAPS_LOGGED {
+                    let (path, line) = self.odometer.path_and_line();
+                    let msg = format!("gap of {:.3} s without a row after t={before}", t_s - before);
+                    tracing::warn!("{}", InputError::new(path, Some(line), Some("t"), msg));
+                }
+            }
+        }
     }
 
     /// The earliest pending event by (time, rank). The choice is made on times and ranks
@@ -304,6 +334,21 @@ pub(crate) mod tests {
             panic!("not imu")
         };
         assert!((i.dv_mps.z + 0.98).abs() < 1e-12);
+    }
+
+    #[test]
+    fn odometer_rows_more_than_the_gap_apart_are_counted_and_still_delivered() {
+        let imu = "t,gx,gy,gz,ax,ay,az\n0.0,0,0,0,0,0,-9.8\n9.0,0,0,0,0,0,-9.8\n";
+        // 1 s apart (a 1 Hz logger: no gap), then 3 s and 1.6 s without a row (two gaps).
+        let odo = "t,d1\n0,0\n1,1\n2,2\n5,2.1\n6.6,3\n7.6,4\n";
+        let (_d, run) = folder(imu, odo, None);
+        let mut replay = RunReplay::open(&run).unwrap();
+        let odometer_rows = replay
+            .by_ref()
+            .filter(|e| matches!(e, Ok(SensorEvent::Odometer(_))))
+            .count();
+        assert_eq!(odometer_rows, 6);
+        assert_eq!(replay.stats().odometer_gaps, 2);
     }
 
     fn imu_events(run: &RunFolder) -> (Vec<ImuIncrement>, IngestStats) {
