@@ -28,13 +28,17 @@ pub fn interpolate(a: &OdometerRecord, b: &OdometerRecord, t_s: f64) -> [f64; MA
 /// 0.3 m/s² and T = 0.1 s, and the average of two samples is a little less noisy than one.
 /// A sparser one gives its last real sample at or before `t_s`: a 1 Hz odometer
 /// interpolated to 10 Hz epochs put ~4 cm of interpolation error into every interval end
-/// (smoothed horizontal rms 2.3 m against 0.04 m on pipeline-short).
-pub fn wheel_fix(a: &OdometerRecord, b: &OdometerRecord, t_s: f64, epoch_s: f64) -> WheelFix {
-    if b.t - a.t <= epoch_s + 1e-9 {
-        WheelFix {
-            t_s,
-            d: interpolate(a, b, t_s),
-        }
+/// (smoothed horizontal rms 2.3 m against 0.04 m on pipeline-short). `interpolated` is
+/// [`interpolate`]`(a, b, t_s)`, which the caller has already computed.
+pub fn wheel_fix(
+    a: &OdometerRecord,
+    b: &OdometerRecord,
+    t_s: f64,
+    epoch_s: f64,
+    interpolated: [f64; MAX_WHEELS],
+) -> WheelFix {
+    if b.t - a.t <= epoch_s + GAP_SLACK_S {
+        WheelFix { t_s, d: interpolated }
     } else if b.t <= t_s {
         WheelFix { t_s: b.t, d: b.d }
     } else {
@@ -56,13 +60,14 @@ pub type EpochWheels = (Option<[f64; MAX_WHEELS]>, WheelFix);
 pub fn epoch_wheels(a: &OdometerRecord, b: Option<&OdometerRecord>, t_s: f64, epoch_s: f64) -> EpochWheels {
     match b {
         Some(b) if b.t - t_s <= epoch_s + GAP_SLACK_S => {
-            (Some(interpolate(a, b, t_s)), wheel_fix(a, b, t_s, epoch_s))
+            let d = interpolate(a, b, t_s);
+            (Some(d), wheel_fix(a, b, t_s, epoch_s, d))
         }
         _ => (None, WheelFix { t_s: a.t, d: a.d }),
     }
 }
 
-/// Rounding slack of the gap test: the online driver proves a gap only when it knows
+/// Rounding slack of the spacing tests. The online driver proves a gap only when it knows
 /// there is no sample before `t_s + epoch_s + GAP_SLACK_S`.
 pub const GAP_SLACK_S: f64 = 1e-9;
 
@@ -96,7 +101,8 @@ mod tests {
 
     #[test]
     fn a_dense_odometer_is_interpolated_to_the_epoch_time() {
-        let f = wheel_fix(&rec(10.0, 5.0), &rec(10.01, 5.01), 10.0025, 0.1);
+        let (a, b) = (rec(10.0, 5.0), rec(10.01, 5.01));
+        let f = wheel_fix(&a, &b, 10.0025, 0.1, interpolate(&a, &b, 10.0025));
         assert_eq!(f.t_s, 10.0025);
         assert!((f.d[0] - 5.0025).abs() < 1e-12 && (f.d[1] - 10.005).abs() < 1e-12);
         assert_eq!(f.d[2], 0.0, "only the record's wheels");
@@ -105,7 +111,8 @@ mod tests {
     #[test]
     fn a_sparse_odometer_gives_its_last_sample_at_or_before_the_epoch() {
         let (a, b) = (rec(10.0, 5.0), rec(11.0, 6.0));
-        assert_eq!(wheel_fix(&a, &b, 10.7, 0.1), WheelFix { t_s: 10.0, d: a.d });
-        assert_eq!(wheel_fix(&a, &b, 11.0, 0.1), WheelFix { t_s: 11.0, d: b.d });
+        let at = |t: f64| wheel_fix(&a, &b, t, 0.1, interpolate(&a, &b, t));
+        assert_eq!(at(10.7), WheelFix { t_s: 10.0, d: a.d });
+        assert_eq!(at(11.0), WheelFix { t_s: 11.0, d: b.d });
     }
 }
