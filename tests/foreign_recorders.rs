@@ -248,3 +248,173 @@ fn a_distance_triggered_odometer_that_logs_nothing_at_rest_does_not_stall_the_en
     eprintln!("smoothed, 5 cm-triggered against 100 Hz odometer: worst gap {worst_m:.3} m");
     assert!(worst_m < 0.1, "worst gap {worst_m} m");
 }
+
+/// Deletes the data rows of `file` whose first column (time) `drop` selects.
+fn drop_rows(run: &Path, file: &str, drop: impl Fn(f64) -> bool) -> usize {
+    let mut dropped = 0;
+    let p = run.join(file);
+    let text = std::fs::read_to_string(&p).unwrap();
+    let kept: String = text
+        .lines()
+        .enumerate()
+        .filter(|(i, l)| {
+            let t = l.split(',').next().and_then(|f| f.parse::<f64>().ok());
+            let gone = *i > 0 && t.is_some_and(&drop);
+            dropped += usize::from(gone);
+            !gone
+        })
+        .map(|(_, l)| format!("{l}\n"))
+        .collect();
+    std::fs::write(&p, kept).unwrap();
+    dropped
+}
+
+fn first_time(run: &Path, file: &str) -> f64 {
+    let text = std::fs::read_to_string(run.join(file)).unwrap();
+    text.lines()
+        .nth(1)
+        .unwrap()
+        .split(',')
+        .next()
+        .unwrap()
+        .parse()
+        .unwrap()
+}
+
+/// The forward rows of `out` before `t_s`, as text (they must not depend on what follows).
+fn forward_rows_before(out: &Path, t_s: f64) -> Vec<String> {
+    let text = std::fs::read_to_string(out.join("trajectory.csv")).unwrap();
+    text.lines()
+        .skip(1)
+        .filter(|l| l.split(',').next().unwrap().parse::<f64>().unwrap() < t_s)
+        .map(str::to_owned)
+        .collect()
+}
+
+#[test]
+fn a_recorder_that_falls_silent_or_stops_the_imu_early_does_not_stall_the_engine() {
+    // Two dropouts of acquisition boxes. (1) Every sensor silent for 0.35 s in motion:
+    // epochs with no event at all used to be skipped by the ingest, so the mechanization
+    // waited for the filter's corrections of epochs nobody sent and the run never ended.
+    // (2) The IMU file ends 15 s before the odometer (5 s of motion and the 10 s in the
+    // receiver), and an AGM is logged after both:
+    // the AGM used to hang the run the same way, and the smoother refused to publish
+    // its last rows behind the epoch closes of the odometer-only tail.
+    let _g = serial();
+    let dir = tempfile::tempdir().unwrap();
+    let run = simulate(dir.path(), "e2e_scenario.toml", 24);
+    let t0 = first_time(&run, "imu.csv");
+    let full = dir.path().join("full");
+    run_ok(&run, &full, "threads", &["--quiet"], LIMIT);
+
+    let silent = dir.path().join("silent_run");
+    copy_dir(&run, &silent);
+    let (gap_from, gap_to) = (t0 + 50.0, t0 + 50.35);
+    let in_gap = |t: f64| (gap_from..gap_to).contains(&t);
+    assert!(drop_rows(&silent, "imu.csv", in_gap) > 100);
+    assert!(drop_rows(&silent, "odometer.csv", in_gap) > 30);
+    for (mode, out) in [("threads", "silent_threads"), ("processes", "silent_processes")] {
+        run_ok(&silent, &dir.path().join(out), mode, &["--quiet"], LIMIT);
+    }
+    let silent_out = dir.path().join("silent_threads");
+    assert_same_results(&silent_out, &dir.path().join("silent_processes"), "silent 0.35 s");
+    assert_eq!(counter(&counters(&silent_out), "ingest", "imu_gaps"), 1);
+    assert_eq!(
+        forward_rows_before(&silent_out, gap_from - 1.0),
+        forward_rows_before(&full, gap_from - 1.0),
+        "the rows before the silence must not change"
+    );
+
+    let short = dir.path().join("short_imu_run");
+    copy_dir(&run, &short);
+    let text = std::fs::read_to_string(run.join("imu.csv")).unwrap();
+    let t_last = text
+        .lines()
+        .last()
+        .unwrap()
+        .split(',')
+        .next()
+        .unwrap()
+        .parse::<f64>()
+        .unwrap();
+    let imu_end = t_last - 15.0;
+    drop_rows(&short, "imu.csv", |t| t > imu_end);
+    let odometer_after = {
+        let text = std::fs::read_to_string(short.join("odometer.csv")).unwrap();
+        text.lines()
+            .skip(1)
+            .filter(|l| l.split(',').next().unwrap().parse::<f64>().unwrap() > imu_end)
+            .count()
+    };
+    // A finding logged past the last wheel reading: written, extrapolated from the end.
+    let odometer_text = std::fs::read_to_string(short.join("odometer.csv")).unwrap();
+    let last_d1: f64 = odometer_text
+        .lines()
+        .last()
+        .unwrap()
+        .split(',')
+        .nth(1)
+        .unwrap()
+        .parse()
+        .unwrap();
+    let mut features =
+        std::fs::read_to_string(short.join("features.csv")).unwrap_or("distance,id,kind,clock\n".into());
+    features.push_str(&format!("{},PAST_END,dent,12:00\n", last_d1 + 5.0));
+    std::fs::write(short.join("features.csv"), features).unwrap();
+    let mut agm = std::fs::read_to_string(short.join("agm.csv")).unwrap();
+    agm.push_str(&format!("{},LATE,45.0,-75.0,80.0\n", t_last + 100.0));
+    std::fs::write(short.join("agm.csv"), agm).unwrap();
+    for (mode, out) in [("threads", "short_threads"), ("processes", "short_processes")] {
+        run_ok(&short, &dir.path().join(out), mode, &["--quiet"], LIMIT);
+    }
+    let short_out = dir.path().join("short_threads");
+    assert_same_results(&short_out, &dir.path().join("short_processes"), "IMU ends early");
+    let c = counters(&short_out);
+    // Every odometer row after the IMU's end but the first (the filter interpolates the
+    // wheels at the last sample with it), and the late AGM.
+    assert_eq!(
+        counter(&c, "ingest", "after_imu_end"),
+        (odometer_after - 1 + 1) as u64
+    );
+    // The receiver fix at the last odometer sample lies after the last epoch.
+    assert_eq!(counter(&c, "filter", "references_unapplied"), 1);
+    let found = read_all::<FeatureOut>(&short_out.join("features.csv")).unwrap();
+    let past = found
+        .iter()
+        .find(|f| f.id == "PAST_END")
+        .expect("the finding past the end is written");
+    // 5 m past the last reading plus the travel the IMU did not see, in quadrature with
+    // the track's own centimetres; the track's last epoch may lie up to one epoch (0.1 s,
+    // ~0.15 m) before the IMU's last sample.
+    let d1_at_imu_end: f64 = odometer_text
+        .lines()
+        .skip(1)
+        .map(|l| {
+            l.split(',')
+                .map(|f| f.parse::<f64>().unwrap())
+                .collect::<Vec<_>>()
+        })
+        .take_while(|r| r[0] <= imu_end)
+        .last()
+        .unwrap()[1];
+    let beyond_m = 5.0 + last_d1 - d1_at_imu_end;
+    assert!(beyond_m > 5.5, "{beyond_m} m");
+    assert!(
+        (past.std_h - beyond_m).abs() < 0.2,
+        "σ {} m for {beyond_m} m beyond",
+        past.std_h
+    );
+    assert!(counter(&c, "writer", "features_extrapolated") >= 1);
+    let smoothed = read_all::<TrajectoryRow>(&short_out.join("smoothed.csv")).unwrap();
+    let last = smoothed.last().unwrap();
+    assert!(
+        (last.t - imu_end).abs() < 0.2,
+        "last smoothed epoch {} for an IMU ending at {imu_end}",
+        last.t
+    );
+    assert_eq!(
+        forward_rows_before(&short_out, imu_end - 1.0),
+        forward_rows_before(&full, imu_end - 1.0),
+        "the rows before the IMU's end must not change"
+    );
+}

@@ -30,6 +30,8 @@ pub struct FilterStage {
     outputs: Vec<FilterOutput>,
     bytes: Vec<u8>,
     samples: Vec<(NavState, ImuIncrement)>,
+    /// AGMs and the receiver fix the run never reached (counted at the end).
+    references_unapplied: u64,
 }
 
 /// Launch and arrival times the filter needs from the run folder.
@@ -69,6 +71,7 @@ impl FilterStage {
             outputs: Vec::new(),
             bytes: Vec::new(),
             samples: Vec::new(),
+            references_unapplied: 0,
         })
     }
 
@@ -174,6 +177,20 @@ impl StageLogic for FilterStage {
 
     fn on_end(&mut self, out: &mut Outputs<'_>) -> Result<()> {
         self.filter.finish(&mut self.outputs)?;
+        let (agms, end_t_s) = self.filter.unapplied_references();
+        for a in &agms {
+            tracing::warn!(
+                "AGM {} at t={} s lies after the last navigation epoch: not applied",
+                a.id,
+                a.t
+            );
+        }
+        if let Some(t) = end_t_s {
+            tracing::warn!(
+                "run.toml [end]: the receiver fix at t={t} s lies after the last navigation epoch: not applied"
+            );
+        }
+        self.references_unapplied = agms.len() as u64 + u64::from(end_t_s.is_some());
         self.flush(self.last_header, out)
     }
 
@@ -185,6 +202,7 @@ impl StageLogic for FilterStage {
             ("position_updates_inflated".into(), s.position_inflated),
             ("odometer_updates_rejected".into(), s.odometer.rejected),
             ("slip_exclusions".into(), s.slip_exclusions.iter().sum()),
+            ("references_unapplied".into(), self.references_unapplied),
         ]
     }
 }

@@ -29,6 +29,8 @@ pub struct IngestStage {
     pending: Option<SensorEvent>,
     /// The epoch being assembled (kept for its capacity).
     epoch_events: Vec<SensorEvent>,
+    /// The epoch after the last one released.
+    next_epoch: u64,
     wheels: u32,
 }
 
@@ -47,6 +49,7 @@ impl IngestStage {
             wall_start: None,
             pending: None,
             epoch_events: Vec::new(),
+            next_epoch: 0,
             wheels,
         })
     }
@@ -68,13 +71,18 @@ impl IngestStage {
         }
     }
     /// Publishes one epoch's events (in file order) as batches, then its watermarks and
-    /// close.
-    fn release(&mut self, epoch: u64, events: &mut Vec<SensorEvent>, out: &mut Outputs<'_>) -> Result<()> {
+    /// close. An epoch without events goes out as an empty IMU batch at `start_s` and
+    /// watermarks.
+    fn release(
+        &mut self,
+        epoch: u64,
+        start_s: f64,
+        events: &mut Vec<SensorEvent>,
+        out: &mut Outputs<'_>,
+    ) -> Result<()> {
         let now = mono_now_ns();
         let header = |t: f64| Header::new(epoch, t, now);
-        let Some(first_t) = events.first().map(SensorEvent::t_s) else {
-            return Ok(());
-        };
+        let first_t = events.first().map_or(start_s, SensorEvent::t_s);
         let mut imu = ImuBatch::empty(header(first_t));
         let mut odo = OdometerBatch::empty(header(first_t), self.wheels);
         let mut last_t = first_t;
@@ -125,6 +133,18 @@ impl IngestStage {
     }
 }
 
+impl IngestStage {
+    fn release_silent_epoch(&mut self, t0_s: f64, out: &mut Outputs<'_>) -> Result<bool> {
+        let epoch = self.next_epoch;
+        self.next_epoch += 1;
+        let start_s = epoch as f64 * self.epoch_s + t0_s;
+        self.pace(start_s + self.epoch_s);
+        out.mark_arrival();
+        self.release(epoch, start_s, &mut Vec::new(), out)?;
+        Ok(true)
+    }
+}
+
 impl StageLogic for IngestStage {
     fn on_message(&mut self, _input: usize, _msg: &Message, _out: &mut Outputs<'_>) -> Result<()> {
         anyhow::bail!("ingest has no inputs")
@@ -141,6 +161,13 @@ impl StageLogic for IngestStage {
         };
         let t0 = *self.t0_s.get_or_insert(first.t_s());
         let epoch = epoch_of(first.t_s(), t0, self.epoch_s);
+        if epoch > self.next_epoch {
+            // Every sensor silent for a whole epoch (a recorder's dropout): the epoch still
+            // goes out, empty, so the stages' feedback gates move on through the silence.
+            self.pending = Some(first);
+            return self.release_silent_epoch(t0, out);
+        }
+        self.next_epoch = epoch + 1;
         let end_s = (epoch + 1) as f64 * self.epoch_s + t0;
         if self.wall_start.is_some() {
             self.pace(end_s - self.epoch_s / 2.0);
@@ -158,7 +185,7 @@ impl StageLogic for IngestStage {
         }
         self.pace(end_s);
         out.mark_arrival();
-        let res = self.release(epoch, &mut events, out);
+        let res = self.release(epoch, end_s - self.epoch_s, &mut events, out);
         self.epoch_events = events;
         res?;
         Ok(true)
@@ -170,6 +197,7 @@ impl StageLogic for IngestStage {
             ("imu_gaps".into(), stats.imu_gaps),
             ("imu_saturated".into(), stats.imu_saturated),
             ("odometer_gaps".into(), stats.odometer_gaps),
+            ("after_imu_end".into(), stats.after_imu_end),
         ];
         c.extend(self.replay.live_counters());
         c

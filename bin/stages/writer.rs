@@ -25,6 +25,8 @@ pub struct WriterStage {
     config: WriterConfig,
     disk: DiskSide,
     status: Option<Status>,
+    /// Findings outside the distance the track covers, extrapolated from its ends.
+    features_extrapolated: u64,
 }
 
 /// One message's rows for the disk side.
@@ -270,6 +272,7 @@ impl WriterStage {
             config,
             disk,
             status,
+            features_extrapolated: 0,
         })
     }
 
@@ -286,7 +289,9 @@ impl WriterStage {
         files.finish()?;
         let track = best_track(&self.out);
         let features = self.run.features()?;
-        let (positioned, _missing) = position_features(&features, &self.run.path(names::ODOMETER), &track)?;
+        let (positioned, extrapolated) =
+            position_features(&features, &self.run.path(names::ODOMETER), &track)?;
+        self.features_extrapolated = extrapolated as u64;
         write_csv(&self.out.join(names::FEATURES_OUT), &positioned)?;
         let centreline = self.out.join(names::CENTRELINE);
         write_centreline(&track, &positioned, self.config.centreline_spacing_m, &centreline)?;
@@ -328,5 +333,9 @@ impl StageLogic for WriterStage {
 
     fn on_end(&mut self, out: &mut Outputs<'_>) -> Result<()> {
         self.finish_outputs(out)
+    }
+
+    fn counters(&self) -> Vec<(String, u64)> {
+        vec![("features_extrapolated".into(), self.features_extrapolated)]
     }
 }

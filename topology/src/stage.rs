@@ -96,6 +96,13 @@ impl Outputs<'_> {
             anyhow::bail!("output index {port} out of range (stage has {n})");
         }
         let h = m.header_mut();
+        if let Some(c) = self.closed[port].filter(|&c| self.final_flag != 0 && h.epoch <= c) {
+            // What a stage sends while the run ends follows everything it passed on,
+            // including the closes of epochs it had no data in (its inputs went on
+            // without it, e.g. the IMU ended before the odometer): it belongs to the
+            // epoch after the last one closed.
+            h.epoch = c + 1;
+        }
         if self.closed[port].is_some_and(|c| h.epoch <= c) && !h.is_epoch_close() {
             anyhow::bail!(
                 "output '{}': message of epoch {} after epoch {} was closed",
@@ -973,6 +980,44 @@ inputs = [{ from = "m.z" }]
             e.to_string(),
             "stage 'a': output 'x': message of epoch 3 after epoch 3 was closed"
         );
+    }
+
+    #[test]
+    fn what_a_stage_sends_at_the_end_follows_the_last_closed_epoch() {
+        // A stage whose last data was in epoch 3 while its inputs went on to close epoch
+        // 7 (the IMU ended before the odometer) flushes its end-of-run output after them.
+        let topo = Topology::parse(CLOSE_TOPO, "t.toml").unwrap();
+        let spec = topo.stage("a").unwrap().clone();
+        let stop = StopFlag::new();
+        let (tx, rx) = bounded::<Message>(16);
+        struct Tail;
+        impl StageLogic for Tail {
+            fn on_message(&mut self, _: usize, _: &Message, _: &mut Outputs<'_>) -> anyhow::Result<()> {
+                Ok(())
+            }
+            fn produce(&mut self, out: &mut Outputs<'_>) -> anyhow::Result<bool> {
+                out.send(0, wm(0, 3, 1.0, 0))?;
+                out.close_epoch(7)?;
+                out.final_flag = FLAG_FINAL;
+                out.send(0, wm(0, 3, 2.0, 0))?;
+                Ok(false)
+            }
+        }
+        let pubs: Vec<Box<dyn Publisher<Message>>> = vec![Box::new(
+            crate::transport::chan::ChanPublisher::new("x".into(), vec![tx], stop.clone()),
+        )];
+        let mut lat = StageLatency::new("a");
+        let cfg = LoopConfig {
+            idle_tick: Duration::from_millis(10),
+            stop,
+        };
+        run_stage(&spec, &mut Tail, vec![], pubs, &mut lat, &cfg).unwrap();
+        let got: Vec<(u64, f64)> = rx
+            .try_iter()
+            .filter(|m| m.header().flags & FLAG_EOS == 0 && !m.header().is_epoch_close())
+            .map(|m| (m.header().epoch, m.header().origin_t_s))
+            .collect();
+        assert_eq!(got, vec![(3, 1.0), (8, 2.0)]);
     }
 
     #[test]

@@ -266,6 +266,17 @@ impl OnlineFilter {
         Ok(())
     }
 
+    /// The position references the run named but the filter never reached (after
+    /// [`OnlineFilter::finish`]): AGM passages still queued, and the receiver fix when
+    /// its time lies after the last navigation epoch.
+    pub fn unapplied_references(&self) -> (Vec<&AgmRecord>, Option<f64>) {
+        let end = self
+            .timing
+            .t_end_s
+            .filter(|_| self.run.end.is_some() && !self.end_used);
+        (self.agms.iter().collect(), end)
+    }
+
     /// The phase of `t_s` depends on every junction starting up to `t_s + hold_margin_s`
     /// (see [`SegmentTracker::phase`]): waiting for the detector to have classified that far
     /// makes it independent of how far the detector happened to be (which depended on the

@@ -137,6 +137,10 @@ pub struct IngestStats {
     pub imu_saturated: u64,
     /// Intervals between odometer rows longer than [`ODOMETER_GAP_S`].
     pub odometer_gaps: u64,
+    /// Odometer rows and AGM passages after the IMU's last sample (beyond the one
+    /// odometer row the filter needs to interpolate there): no navigation solution
+    /// exists at their times, so they are logged, counted and not delivered.
+    pub after_imu_end: u64,
 }
 
 /// Replays a run folder as a merged, time-ordered stream.
@@ -146,9 +150,14 @@ pub struct RunReplay {
     increments: IncrementBuilder,
     odometer: OdometerReader,
     agms: VecDeque<AgmRecord>,
+    agm_path: std::path::PathBuf,
     next_imu: Option<ImuIncrement>,
     next_odometer: Option<OdometerRecord>,
     last_odometer_t_s: Option<f64>,
+    last_imu_t_s: Option<f64>,
+    /// The first odometer row after the IMU's last sample went out.
+    odometer_tail_sent: bool,
+    odometer_after_end_logged: bool,
     imu_done: bool,
     odometer_done: bool,
     stats: IngestStats,
@@ -170,9 +179,13 @@ impl RunReplay {
             increments,
             odometer: run.odometer()?,
             agms: run.agms()?.into(),
+            agm_path: run.path("agm.csv"),
             next_imu: None,
             next_odometer: None,
             last_odometer_t_s: None,
+            last_imu_t_s: None,
+            odometer_tail_sent: false,
+            odometer_after_end_logged: false,
             imu_done: false,
             odometer_done: false,
             stats: IngestStats::default(),
@@ -261,26 +274,84 @@ impl RunReplay {
     /// The earliest pending event by (time, rank). The choice is made on times and ranks
     /// alone, so only the chosen record is moved (an AGM's id is never cloned).
     fn next_event(&mut self) -> Result<Option<SensorEvent>, InputError> {
-        self.fill_imu()?;
-        self.fill_odometer()?;
-        let candidates = [
-            self.next_imu.as_ref().map(|i| (i.t_s, RANK_IMU)),
-            self.next_odometer.as_ref().map(|o| (o.t, RANK_ODOMETER)),
-            self.agms.front().map(|a| (a.t, RANK_AGM)),
-        ];
-        let best = candidates
-            .into_iter()
-            .flatten()
-            .min_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
-        Ok(match best {
-            Some((_, RANK_IMU)) => self.next_imu.take().map(SensorEvent::Imu),
-            Some((_, RANK_ODOMETER)) => self.next_odometer.take().map(SensorEvent::Odometer),
-            Some(_) => {
-                self.stats.agm_rows += 1;
-                self.agms.pop_front().map(SensorEvent::Agm)
+        loop {
+            self.fill_imu()?;
+            self.fill_odometer()?;
+            let candidates = [
+                self.next_imu.as_ref().map(|i| (i.t_s, RANK_IMU)),
+                self.next_odometer.as_ref().map(|o| (o.t, RANK_ODOMETER)),
+                self.agms.front().map(|a| (a.t, RANK_AGM)),
+            ];
+            let best = candidates
+                .into_iter()
+                .flatten()
+                .min_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+            let event = match best {
+                Some((_, RANK_IMU)) => self.next_imu.take().map(SensorEvent::Imu),
+                Some((_, RANK_ODOMETER)) => self.next_odometer.take().map(SensorEvent::Odometer),
+                Some(_) => {
+                    self.stats.agm_rows += 1;
+                    self.agms.pop_front().map(SensorEvent::Agm)
+                }
+                None => None,
+            };
+            match event {
+                Some(e) if self.after_imu_end(&e) => self.drop_after_imu_end(&e),
+                e => {
+                    if let Some(SensorEvent::Imu(i)) = &e {
+                        self.last_imu_t_s = Some(i.t_s);
+                    }
+                    return Ok(e);
+                }
             }
-            None => None,
-        })
+        }
+    }
+
+    /// Whether `e` lies after the IMU's last sample, where no navigation solution exists.
+    /// The first odometer row there is kept: the filter interpolates the wheels at the
+    /// last sample between it and the row before.
+    fn after_imu_end(&mut self, e: &SensorEvent) -> bool {
+        let Some(last_imu_t_s) = self
+            .last_imu_t_s
+            .filter(|_| self.imu_done && self.next_imu.is_none())
+        else {
+            return false;
+        };
+        if e.t_s() <= last_imu_t_s {
+            return false;
+        }
+        match e {
+            SensorEvent::Odometer(_) if !self.odometer_tail_sent => {
+                self.odometer_tail_sent = true;
+                false
+            }
+            _ => true,
+        }
+    }
+
+    /// Logs (the first of each kind, and every AGM) and counts an event after the IMU's
+    /// last sample.
+    fn drop_after_imu_end(&mut self, e: &SensorEvent) {
+        self.stats.after_imu_end += 1;
+        let last = self.last_imu_t_s.unwrap_or(f64::NAN);
+        match e {
+            SensorEvent::Agm(a) => {
+                let msg = format!(
+                    "AGM {} passed at t={} s, after the IMU's last sample (t={last} s): not applied",
+                    a.id, a.t
+                );
+                tracing::warn!("{}", InputError::new(&self.agm_path, None, Some("t"), msg));
+            }
+            SensorEvent::Odometer(o) if !std::mem::replace(&mut self.odometer_after_end_logged, true) => {
+                let (path, line) = self.odometer.path_and_line();
+                let msg = format!(
+                    "the IMU ended at t={last} s; this row (t={}) and the later ones are not used",
+                    o.t
+                );
+                tracing::warn!("{}", InputError::new(path, Some(line), Some("t"), msg));
+            }
+            _ => {}
+        }
     }
 }
 
@@ -334,6 +405,28 @@ pub(crate) mod tests {
             panic!("not imu")
         };
         assert!((i.dv_mps.z + 0.98).abs() < 1e-12);
+    }
+
+    #[test]
+    fn after_the_imus_last_sample_only_the_next_odometer_row_is_delivered() {
+        let imu = "t,gx,gy,gz,ax,ay,az\n0.0,0,0,0,0,0,-9.8\n0.1,0,0,0,0,0,-9.8\n0.2,0,0,0,0,0,-9.8\n";
+        let odo = "t,d1\n0.1,0\n0.2,0\n0.25,0.1\n0.3,0.2\n0.4,0.3\n";
+        let agm = "t,id,lat,lon,h\n0.2,AGM1,45.0,-75.0,80.0\n0.5,LATE,45.0,-75.0,80.0\n";
+        let (_d, run) = folder(imu, odo, Some(agm));
+        let mut replay = RunReplay::open(&run).unwrap();
+        let kinds: Vec<(u8, f64)> = replay
+            .by_ref()
+            .map(|e| e.unwrap())
+            .map(|e| (e.rank(), e.t_s()))
+            .collect();
+        // The row at the last sample's time and the first one after it (the filter
+        // interpolates the wheels at 0.2 s between them); 0.3, 0.4 and the AGM at 0.5 are
+        // beyond any navigation solution.
+        assert_eq!(
+            kinds,
+            vec![(0, 0.1), (1, 0.1), (0, 0.2), (1, 0.2), (2, 0.2), (1, 0.25)]
+        );
+        assert_eq!(replay.stats().after_imu_end, 3);
     }
 
     #[test]

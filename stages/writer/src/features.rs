@@ -6,6 +6,7 @@
 //! interpolated at that time. Going through time, not through an estimated distance,
 //! keeps wheel slip from shifting the findings.
 
+use pignav_core::earth::LocalGrid;
 use pignav_core::runfolder::{
     CsvRecord, CsvRowReader, FeatureOut, FeatureRecord, OdometerReader, TrajectoryRow,
 };
@@ -42,6 +43,31 @@ impl LogDistanceClock {
             if prev.is_none_or(|(_, d0)| d >= d0) {
                 prev = Some((rec.t, d));
             }
+        }
+        Ok(out)
+    }
+
+    /// Wheel d1's reading interpolated at each of `times` (ascending); the first or last
+    /// reading outside the odometer's span.
+    pub fn distances_at<const N: usize>(odometer: &Path, times: [f64; N]) -> Result<[f64; N], InputError> {
+        let mut out = [f64::NAN; N];
+        let mut next = 0;
+        let mut prev: Option<(f64, f64)> = None;
+        for rec in OdometerReader::open(odometer)? {
+            let rec = rec?;
+            let d = rec.d[0];
+            while next < N && times[next] <= rec.t {
+                out[next] = match prev {
+                    // Linear interpolation between the two readings that bracket it.
+                    Some((t0, d0)) => d0 + (d - d0) * (times[next] - t0) / (rec.t - t0),
+                    None => d,
+                };
+                next += 1;
+            }
+            prev = Some((rec.t, d));
+        }
+        for o in &mut out[next..] {
+            *o = prev.map_or(0.0, |(_, d)| d);
         }
         Ok(out)
     }
@@ -93,8 +119,13 @@ pub(crate) fn lerp_row(a: &TrajectoryRow, b: &TrajectoryRow, t: f64) -> Trajecto
     }
 }
 
-/// Positions each finding on `track`. Findings the run never reached are reported and
-/// left out; the count of those is returned with the rows.
+/// Positions each finding on `track`. A finding whose log distance lies outside the
+/// stretch the track covers (recorded in the launcher trap before the first epoch, or
+/// after the track ends, e.g. an IMU that stopped before the odometer) is still written:
+/// extrapolated from the track's nearer end along that end's heading and pitch by the
+/// log distance it lies beyond, with that distance added to its σ as a 1-sigma term
+/// (the pipe beyond is unsurveyed and may turn). The count of those is returned with the
+/// rows, and each is logged.
 pub fn position_features(
     features: &[FeatureRecord],
     odometer: &Path,
@@ -106,14 +137,24 @@ pub fn position_features(
     idx.sort_by(|&a, &b| times[a].unwrap_or(0.0).total_cmp(&times[b].unwrap_or(0.0)));
     let sorted_times: Vec<f64> = idx.iter().map(|&i| times[i].unwrap_or(0.0)).collect();
     let rows = interpolate_track(track, &sorted_times)?;
-    let mut out = Vec::with_capacity(idx.len());
-    let mut missing = features.len() - idx.len();
+    let mut placed: Vec<Option<TrajectoryRow>> = vec![None; features.len()];
     for (k, &i) in idx.iter().enumerate() {
-        let Some(r) = rows[k] else {
-            missing += 1;
-            continue;
+        placed[i] = rows[k];
+    }
+    let mut out = Vec::with_capacity(features.len());
+    let mut outside = Vec::new();
+    let ends = TrackEnds::read(odometer, track)?;
+    for (f, row) in features.iter().zip(placed) {
+        let (r, beyond_m) = match (row, &ends) {
+            (Some(r), _) => (r, 0.0),
+            (None, Some(e)) => {
+                let r = e.extrapolate(f.distance);
+                outside.push(f.id.as_str());
+                (r, e.beyond_m(f.distance))
+            }
+            // No track at all: nothing to position against (the writer has no rows).
+            (None, None) => continue,
         };
-        let f = &features[i];
         out.push(FeatureOut {
             distance: f.distance,
             id: f.id.clone(),
@@ -124,16 +165,79 @@ pub fn position_features(
             lon: r.lon,
             h: r.h,
             // Horizontal 1-sigma as the root of the summed north and east variances (DRMS).
-            std_h: r.std_n.hypot(r.std_e),
+            std_h: r.std_n.hypot(r.std_e).hypot(beyond_m),
         });
     }
-    if missing > 0 {
+    if !outside.is_empty() {
+        let shown: Vec<&str> = outside.iter().take(8).copied().collect();
         tracing::warn!(
-            "{missing} findings lie beyond the run's odometer distance or track and were not positioned"
+            "{} findings lie outside the distance the track covers and were extrapolated from its end (σ includes the distance beyond): {}{}",
+            outside.len(),
+            shown.join(", "),
+            if outside.len() > shown.len() { ", …" } else { "" }
         );
     }
     out.sort_by(|a, b| a.distance.total_cmp(&b.distance));
-    Ok((out, missing))
+    Ok((out, outside.len()))
+}
+
+/// The first and last rows of a track with wheel d1's log distance at their times.
+#[derive(Debug)]
+struct TrackEnds {
+    first: TrajectoryRow,
+    last: TrajectoryRow,
+    first_log_m: f64,
+    last_log_m: f64,
+}
+
+impl TrackEnds {
+    fn read(odometer: &Path, track: &Path) -> Result<Option<Self>, InputError> {
+        let mut rows = CsvRowReader::open(track)?;
+        rows.expect_header(TrajectoryRow::HEADER, 0)?;
+        let (mut first, mut last) = (None, None);
+        while let Some(row) = rows.next_row() {
+            let r = TrajectoryRow::parse(&row?)?;
+            first.get_or_insert(r);
+            last = Some(r);
+        }
+        let (Some(first), Some(last)) = (first, last) else {
+            return Ok(None);
+        };
+        let [first_log_m, last_log_m] = LogDistanceClock::distances_at(odometer, [first.t, last.t])?;
+        Ok(Some(Self {
+            first,
+            last,
+            first_log_m,
+            last_log_m,
+        }))
+    }
+
+    /// Log distance (m) from the nearer end of the track to `log_m` (0 inside it).
+    fn beyond_m(&self, log_m: f64) -> f64 {
+        (log_m - self.last_log_m).max(self.first_log_m - log_m).max(0.0)
+    }
+
+    /// The point `log_m` along the straight continuation of the nearer end.
+    fn extrapolate(&self, log_m: f64) -> TrajectoryRow {
+        let (end, s) = if log_m >= self.last_log_m {
+            (self.last, log_m - self.last_log_m)
+        } else {
+            (self.first, (log_m - self.first_log_m).min(0.0))
+        };
+        let (sp, cp) = end.pitch.to_radians().sin_cos();
+        let (sh, ch) = end.heading.to_radians().sin_cos();
+        // Along the pipe axis (FRD x) resolved in NED at the end's attitude.
+        let ned = nalgebra::Vector3::new(cp * ch, cp * sh, -sp) * s;
+        let grid = LocalGrid::new(end.lat.to_radians(), end.lon.to_radians(), end.h);
+        let (lat, lon, h) = grid.to_geodetic(&ned);
+        TrajectoryRow {
+            distance: end.distance + s,
+            lat: lat.to_degrees(),
+            lon: lon.to_degrees(),
+            h,
+            ..end
+        }
+    }
 }
 
 #[cfg(test)]
@@ -203,15 +307,60 @@ mod tests {
                 clock: String::new(),
             },
         ];
-        let (out, missing) = position_features(&feats, &odo_p, &track_p).unwrap();
-        assert_eq!(missing, 1);
-        assert_eq!(out.len(), 2);
+        let (out, extrapolated) = position_features(&feats, &odo_p, &track_p).unwrap();
+        assert_eq!(extrapolated, 1);
+        assert_eq!(out.len(), 3);
         assert_eq!(out[0].id, "F1");
         assert!((out[0].t - 2.5).abs() < 1e-12);
         assert!((out[0].lat - 45.000025).abs() < 1e-12);
         assert!((out[1].lat - 45.000075).abs() < 1e-12);
         assert!((out[0].std_h - 0.5).abs() < 1e-12);
         assert_eq!(out[1].clock, "3:00");
+        // F3 lies 40 m of log distance past the track's end (d1 = 10 m at t = 10 s):
+        // along the last heading (10°), level, with the 40 m in its σ.
+        let f3 = &out[2];
+        assert_eq!((f3.id.as_str(), f3.t), ("F3", 10.0));
+        let grid = LocalGrid::new(45.0001f64.to_radians(), (-75.0f64).to_radians(), 0.0);
+        let ned = grid.to_ned(f3.lat.to_radians(), f3.lon.to_radians(), f3.h);
+        let (s, c) = 10f64.to_radians().sin_cos();
+        assert!(
+            (ned - nalgebra::Vector3::new(40.0 * c, 40.0 * s, 0.0)).norm() < 1e-6,
+            "{ned}"
+        );
+        assert!((f3.std_h - 0.5f64.hypot(40.0)).abs() < 1e-12);
+    }
+
+    #[test]
+    fn a_finding_logged_in_the_launcher_trap_goes_back_along_the_launch_heading() {
+        let dir = tempfile::tempdir().unwrap();
+        let odo_p = dir.path().join("odometer.csv");
+        write_odometer(&odo_p, 2, &[odo(0.0, 0.0), odo(10.0, 10.0)]).unwrap();
+        let track_p = dir.path().join("smoothed.csv");
+        let row = |t: f64, lat: f64| TrajectoryRow {
+            t,
+            lat,
+            lon: -75.0,
+            heading: 90.0,
+            pitch: 30.0,
+            std_n: 0.1,
+            ..Default::default()
+        };
+        // The track starts at t = 2 s, where d1 read 2 m.
+        write_csv(&track_p, &[row(2.0, 45.0), row(10.0, 45.0)]).unwrap();
+        let trap = FeatureRecord {
+            distance: -1.0,
+            id: "T".into(),
+            kind: "weld".into(),
+            clock: String::new(),
+        };
+        let (out, extrapolated) = position_features(&[trap], &odo_p, &track_p).unwrap();
+        assert_eq!(extrapolated, 1);
+        let grid = LocalGrid::new(45f64.to_radians(), (-75.0f64).to_radians(), 0.0);
+        let ned = grid.to_ned(out[0].lat.to_radians(), out[0].lon.to_radians(), out[0].h);
+        // 3 m back along east, climbing 30°: west by 3·cos 30°, down by 3·sin 30°.
+        let want = nalgebra::Vector3::new(0.0, -3.0 * 30f64.to_radians().cos(), 1.5);
+        assert!((ned - want).norm() < 1e-6, "{ned}");
+        assert!((out[0].std_h - 0.1f64.hypot(3.0)).abs() < 1e-12);
     }
 
     #[test]
