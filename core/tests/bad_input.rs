@@ -399,7 +399,19 @@ fn output_feature_latitude_out_of_range_is_refused() {
 }
 
 #[test]
+fn a_launcher_without_time_at_rest_is_refused_naming_static_s() {
+    let (p, e) = toml_error(&GOOD_TOML.replace("static_s = 60.0", "static_s = 0"));
+    let line = GOOD_TOML.lines().position(|l| l.starts_with("static_s")).unwrap() + 1;
+    assert!(
+        e.starts_with(&format!(
+            "{}:{line}: field 'start.static_s': 0 s at rest",
+            p.display()
+        )),
+        "{e}"
+    );
+}
 
+#[test]
 fn a_misspelt_optional_run_toml_key_is_refused() {
     let (_, e) = toml_error(&GOOD_TOML.replace("joint_length_m = 12.2", "joint_length = 12.2"));
     assert!(e.contains(":28:") && e.contains("joint_length"), "{e}");

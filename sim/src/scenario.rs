@@ -241,7 +241,8 @@ impl Scenario {
         v.range("start.h", s.h, -11_000.0, 9_000.0)?;
         v.range("start.heading", s.heading, -360.0, 360.0)?;
         v.range("start.heading_std", s.heading_std, 1e-6, 180.0)?;
-        v.range("start.static_s", s.static_s, 0.0, 86_400.0)?;
+        // pignav aligns in the launcher: a run without time at rest is not one it can take.
+        v.range("start.static_s", s.static_s, 1.0, 86_400.0)?;
         v.range("start.end_static_s", s.end_static_s, 0.0, 86_400.0)?;
         let r = &self.rates;
         v.range("rates.imu_hz", r.imu_hz, 1.0, 10_000.0)?;

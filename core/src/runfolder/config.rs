@@ -193,6 +193,10 @@ impl RunConfig {
         check_range(s.heading, -360.0, 360.0).map_err(|m| err("start", "heading", m))?;
         check_range(s.heading_std, 0.0, 180.0).map_err(|m| err("start", "heading_std", m))?;
         check_range(s.static_s, 0.0, 86_400.0).map_err(|m| err("start", "static_s", m))?;
+        if s.static_s <= 0.0 {
+            let msg = "0 s at rest: the launcher alignment levels the IMU and observes its biases while the PIG sits still, so it needs that time";
+            return Err(err("start", "static_s", msg.into()));
+        }
         if let Some(e) = &self.end {
             check_range(e.lat, -90.0, 90.0).map_err(|m| err("end", "lat", m))?;
             check_range(e.lon, -180.0, 180.0).map_err(|m| err("end", "lon", m))?;
