@@ -194,13 +194,20 @@ impl StageLogic for FilterStage {
         self.flush(self.last_header, out)
     }
 
-    /// Updates the χ² gate refused (position = AGMs, launcher and receiver fixes).
+    /// Updates the χ² gate refused (position = AGMs, launcher and receiver fixes; the
+    /// static ZUPT/ZARU in the launcher and at stalls; the non-holonomic constraint; the
+    /// junction holds).
     fn counters(&self) -> Vec<(String, u64)> {
         let s = self.filter.ekf().map(|e| e.stats().clone()).unwrap_or_default();
         vec![
             ("position_updates_rejected".into(), s.position.rejected),
             ("position_updates_inflated".into(), s.position_inflated),
             ("odometer_updates_rejected".into(), s.odometer.rejected),
+            ("nhc_updates_rejected".into(), s.nhc.rejected),
+            ("zupt_updates_rejected".into(), s.zupt.rejected),
+            ("zaru_updates_rejected".into(), s.zaru.rejected),
+            ("hold_updates_rejected".into(), s.hold.rejected),
+            ("lockout_recoveries".into(), s.lockout_recoveries),
             ("slip_exclusions".into(), s.slip_exclusions.iter().sum()),
             ("references_unapplied".into(), self.references_unapplied),
         ]

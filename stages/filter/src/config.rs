@@ -80,6 +80,15 @@ pub struct FilterConfig {
     /// times the filter's σ, e.g. a wrong marker id, stays refused and counted). ≤ 1
     /// disables it.
     pub reference_inflation_max: f64,
+    /// A velocity-type update (launcher ZUPT/ZARU, non-holonomic constraint, odometer row)
+    /// the gate refuses this many times in a row is a filter locked out by its own
+    /// overconfidence, not an outlier (an IMU error run.toml cannot express, e.g. a
+    /// turn-on bias or a scale-factor error, or a dropout): the velocity and bias
+    /// block of P is inflated by the smallest k that makes the update's NIS nominal
+    /// and the update is applied. 0 disables it.
+    pub lockout_updates: u64,
+    /// Largest k of a lock-out recovery (1e8: σ × 10⁴); beyond it the update stays refused.
+    pub lockout_inflation_max: f64,
     // --- junction holds ---
     pub junction_model: JunctionModel,
     /// 1σ of the pitch/heading hold (deg): PIG wobble inside a straight pipe.
@@ -115,6 +124,8 @@ impl Default for FilterConfig {
             standstill_speed_mps: 0.002,
             agm_extra_std_m: 0.0,
             reference_inflation_max: 100.0,
+            lockout_updates: 10,
+            lockout_inflation_max: 1e8,
             junction_model: JunctionModel::Clone,
             hold_std_deg: 0.05,
             hold_margin_s: 0.3,

@@ -34,6 +34,9 @@ use serde::{Deserialize, Serialize};
 pub struct UpdateCount {
     pub accepted: u64,
     pub rejected: u64,
+    /// Refusals since the last accepted update (`lockout_updates`).
+    #[serde(default)]
+    pub rejected_in_a_row: u64,
 }
 
 /// What the filter did and refused, for logs and tests.
@@ -51,6 +54,9 @@ pub struct FilterStats {
     /// (`reference_inflation_max`).
     #[serde(default)]
     pub position_inflated: u64,
+    /// Velocity-type updates applied after a lock-out recovery (`lockout_updates`).
+    #[serde(default)]
+    pub lockout_recoveries: u64,
     pub hold: UpdateCount,
     /// Wheel readings excluded as slipping, per wheel.
     pub slip_exclusions: [u64; MAX_FILTER_WHEELS],
@@ -690,7 +696,7 @@ impl Ekf {
                 r: self.cfg.zupt_std_mps.powi(2),
             });
         }
-        self.count(&mut rep, &rows, |s| &mut s.zupt);
+        self.count_recoverable(&mut rep, &rows, |s| &mut s.zupt);
         let m = self.epoch_motion;
         if m.dt_s > 0.0 {
             let w_ie = earth::earth_rate_ned(nav.lat_rad);
@@ -712,7 +718,7 @@ impl Ekf {
                     }
                 })
                 .collect();
-            self.count(&mut rep, &rows, |s| &mut s.zaru);
+            self.count_recoverable(&mut rep, &rows, |s| &mut s.zaru);
         }
         // Odometer bookkeeping restarts when the PIG starts to move.
         self.odo = OdoState::default();
@@ -726,15 +732,114 @@ impl Ekf {
         which: fn(&mut FilterStats) -> &mut UpdateCount,
     ) {
         let (ok, nis) = self.apply_group(rows);
+        self.tally(rep, rows.len(), ok, nis, which);
+    }
+
+    fn tally(
+        &mut self,
+        rep: &mut UpdateReport,
+        n_rows: usize,
+        ok: bool,
+        nis: f64,
+        which: fn(&mut FilterStats) -> &mut UpdateCount,
+    ) {
         let c = which(&mut self.stats);
         if ok {
             c.accepted += 1;
-            rep.rows_used += rows.len();
+            c.rejected_in_a_row = 0;
+            rep.rows_used += n_rows;
         } else {
             c.rejected += 1;
-            rep.rows_rejected += rows.len();
+            c.rejected_in_a_row += 1;
+            rep.rows_rejected += n_rows;
         }
         rep.nis = Some(nis);
+    }
+
+    /// [`Ekf::count`] for the velocity-type updates, with the lock-out recovery of
+    /// `lockout_updates`: refused that many times in a row, the update is applied after
+    /// inflating the velocity and bias block of P.
+    fn count_recoverable(
+        &mut self,
+        rep: &mut UpdateReport,
+        rows: &[MeasRow],
+        which: fn(&mut FilterStats) -> &mut UpdateCount,
+    ) {
+        let (ok, nis) = self.apply_group(rows);
+        let locked_out = !ok
+            && self.cfg.lockout_updates > 0
+            && which(&mut self.stats).rejected_in_a_row + 1 >= self.cfg.lockout_updates;
+        if locked_out && self.inflate_dynamics_for(rows) {
+            let (ok, nis) = self.apply_group(rows);
+            if ok {
+                self.stats.lockout_recoveries += 1;
+            }
+            return self.tally(rep, rows.len(), ok, nis, which);
+        }
+        self.tally(rep, rows.len(), ok, nis, which);
+    }
+
+    /// NIS of `rows` against the current x̂ with `extra` added to P.
+    fn nis_with(&self, rows: &[MeasRow], extra: &Matrix) -> f64 {
+        let m = rows.len();
+        let p = self.p + extra;
+        let mut s = DMatrix::<f64>::zeros(m, m);
+        let mut nu = DVector::<f64>::zeros(m);
+        for (i, ri) in rows.iter().enumerate() {
+            let ph = p * ri.h.transpose();
+            nu[i] = ri.y - (ri.h * self.x)[0];
+            for (j, rj) in rows.iter().enumerate() {
+                s[(i, j)] = (rj.h * ph)[0];
+            }
+            s[(i, i)] += ri.r;
+        }
+        match s.cholesky() {
+            Some(ch) => nu.dot(&ch.solve(&nu)),
+            None => f64::INFINITY,
+        }
+    }
+
+    /// (k − 1) times the velocity and bias block of P (zero elsewhere): a principal block
+    /// of a PSD matrix, so adding it keeps P PSD and only grows it. The attitude is left
+    /// out: its heading holds the surveyed launch direction, which nothing in the pipe
+    /// gives back.
+    fn dynamics_block(&self, k: f64) -> Matrix {
+        const IDX: [usize; 9] = [VEL, VEL + 1, VEL + 2, BG, BG + 1, BG + 2, BA, BA + 1, BA + 2];
+        let mut d = Matrix::zeros();
+        for i in IDX {
+            for j in IDX {
+                d[(i, j)] = self.p[(i, j)] * (k - 1.0);
+            }
+        }
+        d
+    }
+
+    /// Adds the dynamics block of P times the smallest k − 1 that brings the NIS of `rows`
+    /// to its expected value (the bias blocks grow with it: a sustained disagreement is
+    /// most often a bias or scale the specs understate). Returns false when no
+    /// k ≤ `lockout_inflation_max` does it.
+    fn inflate_dynamics_for(&mut self, rows: &[MeasRow]) -> bool {
+        let target = rows.len() as f64;
+        let k_max = self.cfg.lockout_inflation_max;
+        let reachable = self.nis_with(rows, &self.dynamics_block(k_max)) <= target; // false for NaN
+        if k_max <= 1.0 || !reachable {
+            return false;
+        }
+        let (mut lo, mut hi) = (0.0f64, k_max.log10()); // log10 k
+        for _ in 0..50 {
+            let mid = 0.5 * (lo + hi);
+            if self.nis_with(rows, &self.dynamics_block(10f64.powf(mid))) > target {
+                lo = mid;
+            } else {
+                hi = mid;
+            }
+        }
+        // Extra process noise at this epoch: P_{k|k−1} carries it too, so the record
+        // keeps P_{k|k} ≤ P_{k|k−1} for the RTS smoother.
+        let d = self.dynamics_block(10f64.powf(hi));
+        self.p_pred += d;
+        self.p += d;
+        true
     }
 
     /// Rows of the body-frame velocity of a point at lever arm `l`, component `axis`:
@@ -767,7 +872,7 @@ impl Ekf {
                 r: self.cfg.nhc_std_mps.powi(2),
             })
             .collect();
-        self.count(&mut rep, &rows, |s| &mut s.nhc);
+        self.count_recoverable(&mut rep, &rows, |s| &mut s.nhc);
         rep
     }
 
@@ -827,7 +932,7 @@ impl Ekf {
                 r: base_r / (1.0 + self.odo_scale[w]).powi(2),
             };
             let mut sub = UpdateReport::none();
-            self.count(&mut sub, &[row], |s| &mut s.odometer);
+            self.count_recoverable(&mut sub, &[row], |s| &mut s.odometer);
             rep.rows_used += sub.rows_used;
             rep.rows_rejected += sub.rows_rejected;
             rep.nis = sub.nis;
