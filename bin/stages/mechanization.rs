@@ -7,6 +7,7 @@
 
 use super::StageContext;
 use anyhow::Result;
+use nalgebra::Vector3;
 use pignav_core::runfolder::StartConfig;
 use pignav_mechanization::{StaticAlignment, Strapdown, StrapdownConfig};
 use pignav_topology::messages::{NavStateBatch, NavStateWire};
@@ -105,7 +106,11 @@ impl StageLogic for MechanizationStage {
                                     .map_err(|e| {
                                         anyhow::anyhow!("{}: launcher alignment: {e}", self.start_file())
                                     })?;
-                            self.strapdown.insert(Strapdown::new(nav0, self.config.clone()))
+                            let mut sd = Strapdown::new(nav0, self.config.clone());
+                            if let Some(b) = self.align.gyro_bias(&nav0) {
+                                sd.set_biases(b, Vector3::zeros());
+                            }
+                            self.strapdown.insert(sd)
                         }
                     };
                     let rejected = sd.stats().rejected();

@@ -12,6 +12,7 @@ use crate::junction::{JunctionSpan, SegmentTracker};
 use crate::odometer::{epoch_wheels, EpochWheels};
 use crate::record::EpochRecord;
 use crate::{FilterConfig, FilterError};
+use nalgebra::Vector3;
 use pignav_core::imu::IncrementBuilder;
 use pignav_core::runfolder::{OdometerReader, OdometerRecord, RunFolder, TrajectoryRow, MAX_WHEELS};
 use pignav_mechanization::{StaticAlignment, StepStats, Strapdown, StrapdownConfig};
@@ -121,8 +122,8 @@ fn last_odometer_t(run: &RunFolder) -> Result<Option<f64>, FilterError> {
     Ok(last)
 }
 
-/// Initial state from the launcher's static data.
-fn align(run: &RunFolder) -> Result<pignav_mechanization::NavState, FilterError> {
+/// Initial state and gyro bias from the launcher's static data.
+fn align(run: &RunFolder) -> Result<(pignav_mechanization::NavState, Vector3<f64>), FilterError> {
     let mut imu = run.imu()?;
     let mut builder = IncrementBuilder::new(imu.form());
     let mut align = StaticAlignment::new();
@@ -139,9 +140,10 @@ fn align(run: &RunFolder) -> Result<pignav_mechanization::NavState, FilterError>
     }
     let t0 = t_first
         .ok_or_else(|| FilterError::Config(format!("{}: no IMU data", run.path("imu.csv").display())))?;
-    align
+    let nav0 = align
         .finish(&run.config.start, t0)
-        .map_err(|e| FilterError::Config(e.to_string()))
+        .map_err(|e| FilterError::Config(e.to_string()))?;
+    Ok((nav0, align.gyro_bias(&nav0).unwrap_or_default()))
 }
 
 /// Runs the forward filter, handing each epoch to `sink` as it closes.
@@ -152,9 +154,10 @@ pub fn run_offline_streaming(
     sink: &mut dyn FnMut(EpochOutput<'_>) -> Result<(), FilterError>,
 ) -> Result<OfflineSummary, FilterError> {
     let rc = &run.config;
-    let nav0 = align(run)?;
+    let (nav0, gyro_bias) = align(run)?;
     let t_static_end = nav0.t_s + rc.start.static_s;
     let mut sd = Strapdown::new(nav0, StrapdownConfig::default());
+    sd.set_biases(gyro_bias, Vector3::zeros());
     let mut ekf = Ekf::new(cfg.clone(), rc, &nav0)?;
     let agms = run.agms()?;
     let agm_std = rc

@@ -71,3 +71,34 @@ fn imu_scale_errors_the_specs_do_not_mention_do_not_lock_the_filter_out() {
         "the scenario must lock a filter out: {worst_locked_m} m"
     );
 }
+
+#[test]
+fn a_turn_on_bias_the_specs_do_not_mention_is_taken_out_in_the_launcher() {
+    // 100 °/h of gyro turn-on bias against run.toml's 3 °/h bias instability: the
+    // launcher's zero-rate updates saw a 33 σ innovation and refused it every epoch (124 of
+    // them in `pignav run`), so the bias stayed in and the smoothed track ended up 22 m
+    // off (329 m before the lock-out recovery). The alignment now starts the gyro bias at
+    // what the launcher shows; the 2000 µg accelerometer turn-on is left to the filter.
+    let dir = tempfile::tempdir().unwrap();
+    let mut sc = pignav_sim::load_scenario("pipeline-short").unwrap();
+    sc.imu.gyro_turn_on = 100.0;
+    sc.imu.accel_turn_on = 2000.0;
+    pignav_sim::simulate(&sc, 2, dir.path()).unwrap();
+    let truth = read_all::<TruthRow>(&dir.path().join("truth.csv")).unwrap();
+    let t_agm1_s = read_all::<AgmRecord>(&dir.path().join("agm.csv")).unwrap()[0].t;
+    let run = RunFolder::open(dir.path()).unwrap();
+    let spans = junctions_from_truth(&read_all::<JunctionTruth>(&run.path("junctions_truth.csv")).unwrap());
+    let r = run_offline(&run, &FilterConfig::default(), Some(&spans)).unwrap();
+    let s = &r.summary.filter;
+    let worst_m = horizontal_max_m(&r.rows, &truth, t_agm1_s);
+    eprintln!(
+        "forward worst horizontal after AGM01: {worst_m:.3} m; ZARU refused {} of {}, NHC refused {}, {} recoveries",
+        s.zaru.rejected,
+        s.zaru.rejected + s.zaru.accepted,
+        s.nhc.rejected,
+        s.lockout_recoveries
+    );
+    // Launcher: the residual bias is the static mean's noise, ARW/√T ≈ 1–3 °/h.
+    assert!(s.zaru.rejected <= 2, "{} zero-rate updates refused", s.zaru.rejected);
+    assert!(worst_m < 1.5, "worst {worst_m} m after AGM01");
+}

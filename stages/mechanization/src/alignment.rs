@@ -5,7 +5,7 @@
 use crate::NavState;
 use nalgebra::Vector3;
 use pignav_core::attitude::dcm_from_euler;
-use pignav_core::earth::normal_gravity;
+use pignav_core::earth::{earth_rate_ned, normal_gravity};
 use pignav_core::imu::ImuIncrement;
 use pignav_core::runfolder::StartConfig;
 
@@ -82,6 +82,14 @@ impl StaticAlignment {
     /// Mean angular rate ω_ib^b (rad/s), `None` before any increment.
     pub fn mean_rate(&self) -> Option<Vector3<f64>> {
         (self.accepted > 0).then(|| self.sum_dtheta_rad / self.sum_dt_s)
+    }
+
+    /// The gyro bias the launcher shows: the mean rate minus the Earth rate resolved in the
+    /// aligned body frame (Groves §14.2.1; the heading's error moves it by at most
+    /// Ω_ie·σ_heading, 0.13 °/h for 0.5°). It removes a turn-on bias that run.toml cannot
+    /// state before the filter's zero-rate updates see it, which would otherwise refuse them.
+    pub fn gyro_bias(&self, nav0: &NavState) -> Option<Vector3<f64>> {
+        Some(self.mean_rate()? - nav0.c_bn.transpose() * earth_rate_ned(nav0.lat_rad))
     }
 
     /// The initial state at `t_s`: roll = atan2(−f_y, −f_z), pitch = atan2(f_x,
