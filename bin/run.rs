@@ -86,9 +86,29 @@ fn feedback_delay(topo: &Topology) -> u64 {
         .unwrap_or(0)
 }
 
+/// The smallest feedback delay that cannot deadlock: the mechanization at epoch E waits
+/// for the filter's correction of E − D, the filter handles an epoch once the detector
+/// has classified `hold_margin_s` past it, and the detector may lag the mechanization by
+/// up to `max_latency_s`; so D ≥ 1 + (hold_margin_s + max_latency_s) / epoch_s.
+fn min_feedback_delay(config: &PignavConfig) -> u64 {
+    let lag_s = config.filter.hold_margin_s + config.detector.max_latency_s;
+    1 + (lag_s / config.engine.epoch_s - 1e-9).ceil().max(0.0) as u64
+}
+
 fn context(args: &PipelineArgs, topo: &Topology) -> Result<StageContext> {
     let run = RunFolder::open(&args.input)?;
     let mut config = PignavConfig::load(args.config.as_deref())?;
+    let (delay, needed) = (feedback_delay(topo), min_feedback_delay(&config));
+    if delay < needed {
+        anyhow::bail!(
+            "topology: feedback_delay_epochs = {delay} is less than the {needed} epochs the filter may lag the \
+             mechanization (1 + ([filter] hold_margin_s {} + [detector] max_latency_s {}) / [engine] epoch_s {}): \
+             the feedback loop would deadlock",
+            config.filter.hold_margin_s,
+            config.detector.max_latency_s,
+            config.engine.epoch_s
+        );
+    }
     let paced_or_live = args.udp.is_some() || args.speed != Speed::Max;
     config.operator = OperatorOptions::new(args.progress, paced_or_live, args.live);
     Ok(StageContext {
@@ -101,7 +121,7 @@ fn context(args: &PipelineArgs, topo: &Topology) -> Result<StageContext> {
         },
         smoother: args.smoother,
         junctions: !args.no_junctions,
-        delay_epochs: feedback_delay(topo),
+        delay_epochs: delay,
         udp: args.udp,
     })
 }

@@ -99,6 +99,10 @@ fn a_turn_on_bias_the_specs_do_not_mention_is_taken_out_in_the_launcher() {
         s.lockout_recoveries
     );
     // Launcher: the residual bias is the static mean's noise, ARW/√T ≈ 1–3 °/h.
-    assert!(s.zaru.rejected <= 2, "{} zero-rate updates refused", s.zaru.rejected);
+    assert!(
+        s.zaru.rejected <= 2,
+        "{} zero-rate updates refused",
+        s.zaru.rejected
+    );
     assert!(worst_m < 1.5, "worst {worst_m} m after AGM01");
 }
