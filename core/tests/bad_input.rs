@@ -1010,3 +1010,30 @@ fn header_only_sensor_files_are_an_error() {
     let (p, e) = odometer_error("t,d1,d2\n# nothing yet\n");
     assert_eq!(e, format!("{}: no data rows", p.display()));
 }
+
+#[test]
+fn agm_rows_listed_out_of_time_order_are_sorted_not_refused() {
+    // A survey sheet in chainage order for a PIG that ran the other way.
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
+    write(dir, "run.toml", GOOD_TOML);
+    write(dir, "imu.csv", format!("{RATES}0,{REST}\n"));
+    write(dir, "odometer.csv", "t,d1\n0,0\n");
+    write(
+        dir,
+        "agm.csv",
+        "t,id,lat,lon,h\n300.5,M3,45.002,-75,80\n200,M2,45.001,-75,80\n100.25,M1,45.0,-75,80\n",
+    );
+    let run = pignav_core::runfolder::RunFolder::open(dir).unwrap();
+    let agms = run.agms().unwrap();
+    let got: Vec<(&str, f64)> = agms.iter().map(|a| (a.id.as_str(), a.t)).collect();
+    assert_eq!(got, vec![("M1", 100.25), ("M2", 200.0), ("M3", 300.5)]);
+    // A bad value in an unordered file is still an error with its line.
+    write(
+        dir,
+        "agm.csv",
+        "t,id,lat,lon,h\n300.5,M3,45.002,-75,80\n200,M2,95,-75,80\n",
+    );
+    let e = run.agms().unwrap_err().to_string();
+    assert!(e.contains("agm.csv:3: field 'lat'"), "{e}");
+}

@@ -563,6 +563,15 @@ pub trait CsvRecord: Sized {
 
 /// Reads a whole (small) CSV file of records, checking header and row order.
 pub fn read_all<T: CsvRecord>(path: &Path) -> Result<Vec<T>, InputError> {
+    read_all_checked(path, true)
+}
+
+/// [`read_all`] without the row-order check, for files whose order a reader can restore.
+pub fn read_all_any_order<T: CsvRecord>(path: &Path) -> Result<Vec<T>, InputError> {
+    read_all_checked(path, false)
+}
+
+fn read_all_checked<T: CsvRecord>(path: &Path, check_order: bool) -> Result<Vec<T>, InputError> {
     let mut r = CsvRowReader::open(path)?;
     r.expect_header(T::HEADER, T::OPTIONAL_TRAILING)?;
     let mut out = Vec::new();
@@ -570,7 +579,7 @@ pub fn read_all<T: CsvRecord>(path: &Path) -> Result<Vec<T>, InputError> {
     while let Some(row) = r.next_row() {
         let row = row?;
         let rec = T::parse(&row)?;
-        if let Some((key, col)) = rec.order_key() {
+        if let Some((key, col)) = rec.order_key().filter(|_| check_order) {
             if let Some(prev) = last {
                 if key < prev {
                     return Err(row.error(col, format!("goes backwards: {key} after {prev}")));

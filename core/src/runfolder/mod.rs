@@ -100,9 +100,24 @@ impl RunFolder {
         OdometerReader::open(&self.path(names::ODOMETER))
     }
 
-    /// AGM passages, time-ordered; empty when `agm.csv` is absent.
+    /// AGM passages, time-ordered; empty when `agm.csv` is absent. A file listed in
+    /// another order (a survey crew's sheet in chainage order, and the PIG ran the other
+    /// way) is sorted by `t`, with a warning: the rows are few and complete.
     pub fn agms(&self) -> Result<Vec<AgmRecord>, crate::InputError> {
-        self.read_optional(names::AGM)
+        let p = self.path(names::AGM);
+        if !p.is_file() {
+            return Ok(Vec::new());
+        }
+        let mut agms: Vec<AgmRecord> = csvio::read_all_any_order(&p)?;
+        if agms.windows(2).any(|w| w[1].t < w[0].t) {
+            tracing::warn!(
+                "{}: field 't': the {} passages are not in time order; sorted by t",
+                p.display(),
+                agms.len()
+            );
+            agms.sort_by(|a, b| a.t.total_cmp(&b.t));
+        }
+        Ok(agms)
     }
 
     /// Inspection findings; empty when `features.csv` is absent.
