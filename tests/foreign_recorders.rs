@@ -418,3 +418,22 @@ fn a_recorder_that_falls_silent_or_stops_the_imu_early_does_not_stall_the_engine
         "the rows before the IMU's end must not change"
     );
 }
+
+#[test]
+fn an_imu_with_turn_on_biases_run_toml_cannot_state_is_aligned_in_the_launcher() {
+    // A recorder's IMU whose turn-on biases (100 °/h, 2000 µg) dwarf run.toml's bias
+    // instability (3 °/h, 50 µg): the launcher's zero-rate updates used to see the gyro
+    // bias as a 33 σ innovation and refuse it (30 of them here). The alignment now starts
+    // the gyro bias at what the launcher shows, in processes as in threads.
+    let _g = serial();
+    let dir = tempfile::tempdir().unwrap();
+    let run = simulate(dir.path(), "e2e_turn_on.toml", 25);
+    let threads = dir.path().join("threads");
+    let processes = dir.path().join("processes");
+    run_ok(&run, &threads, "threads", &["--quiet"], LIMIT);
+    run_ok(&run, &processes, "processes", &["--quiet"], LIMIT);
+    assert_same_results(&threads, &processes, "turn-on biases, processes vs threads");
+    let c = counters(&threads);
+    assert_eq!(counter(&c, "filter", "zaru_updates_rejected"), 0);
+    assert_eq!(counter(&c, "filter", "nhc_updates_rejected"), 0);
+}
