@@ -21,6 +21,28 @@ const NAV: usize = 0;
 /// rates given in deg/s where rad/s belong come out at 57×.
 const MAX_STATIC_NOISE_RATIO: f64 = 20.0;
 
+/// A correction beyond these is not an estimate but a diverged filter: no PIG moves at
+/// 1 km/s, and none is lost by 1000 km. Applying it would run the state off the Earth
+/// (into NaN a few steps later), so the run stops with the figures instead.
+const MAX_VELOCITY_CORRECTION_MPS: f64 = 1e3;
+const MAX_POSITION_CORRECTION_M: f64 = 1e6;
+
+/// Refuses a correction a working filter cannot send (see the limits above).
+fn check_plausible(c: &pignav_mechanization::NavCorrection, t_s: f64) -> Result<()> {
+    let (dv, dr) = (c.velocity_error_ned_mps.norm(), c.position_error_ned_m.norm());
+    if dv.is_finite()
+        && dr.is_finite()
+        && dv <= MAX_VELOCITY_CORRECTION_MPS
+        && dr <= MAX_POSITION_CORRECTION_M
+    {
+        return Ok(());
+    }
+    anyhow::bail!(
+        "the filter diverged at t={t_s} s: it asked for a velocity correction of {dv:.3e} m/s and a position \
+         correction of {dr:.3e} m; the IMU and odometer cannot be reconciled with run.toml's specs"
+    )
+}
+
 /// Running per-axis statistics of the launcher's gyro rates.
 #[derive(Debug, Default)]
 struct StaticNoise {
@@ -130,7 +152,9 @@ impl StageLogic for MechanizationStage {
             }
             (CORRECTION, Message::Correction(c)) => {
                 if let Some(sd) = &mut self.strapdown {
-                    sd.apply_correction(&c.correction());
+                    let corr = c.correction();
+                    check_plausible(&corr, sd.state().t_s)?;
+                    sd.apply_correction(&corr);
                 }
                 Ok(())
             }
@@ -175,5 +199,36 @@ impl MechanizationStage {
             );
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use pignav_mechanization::NavCorrection;
+
+    fn correction(dv_mps: f64, dr_m: f64) -> NavCorrection {
+        NavCorrection {
+            position_error_ned_m: Vector3::new(dr_m, 0.0, 0.0),
+            velocity_error_ned_mps: Vector3::new(0.0, dv_mps, 0.0),
+            attitude_error_rad: Vector3::zeros(),
+            gyro_bias_delta_rad_s: Vector3::zeros(),
+            accel_bias_delta_mps2: Vector3::zeros(),
+        }
+    }
+
+    #[test]
+    fn a_diverged_filters_correction_stops_the_run_with_its_figures() {
+        assert!(check_plausible(&correction(5.0, 300.0), 1.0).is_ok());
+        let e = check_plausible(&correction(1.5e3, 2.0), 330.5)
+            .unwrap_err()
+            .to_string();
+        assert_eq!(
+            e,
+            "the filter diverged at t=330.5 s: it asked for a velocity correction of 1.500e3 m/s and a position \
+             correction of 2.000e0 m; the IMU and odometer cannot be reconciled with run.toml's specs"
+        );
+        assert!(check_plausible(&correction(0.0, 2e6), 1.0).is_err());
+        assert!(check_plausible(&correction(f64::NAN, 0.0), 1.0).is_err());
     }
 }
