@@ -62,6 +62,9 @@ const NOMINAL_PERIOD_WINDOW: usize = 16;
 const GAP_FACTOR: f64 = 1.5;
 /// Gaps kept for the report; more are counted only.
 const MAX_GAPS_KEPT: usize = 1000;
+/// Gaps logged one by one: a recorder that halves its rate mid-run makes every later
+/// interval a "gap" (68,000 log lines on pipeline-short); the count still has them all.
+const GAPS_LOGGED: u64 = 16;
 
 /// Strict monotonic-time check shared by both sensor readers.
 #[derive(Debug, Default)]
@@ -199,15 +202,22 @@ impl ImuReader {
             t_after,
             missing_samples: ((dt / nominal).round() as u64).saturating_sub(1),
         };
-        tracing::warn!(
-            "{}:{}: field 't': gap of {:.6} s ({} samples missing) after t={}",
-            self.rows.path().display(),
-            line,
-            dt,
-            gap.missing_samples,
-            t_before
-        );
         self.gap_count += 1;
+        if self.gap_count <= GAPS_LOGGED {
+            tracing::warn!(
+                "{}:{}: field 't': gap of {:.6} s ({} samples missing) after t={}{}",
+                self.rows.path().display(),
+                line,
+                dt,
+                gap.missing_samples,
+                t_before,
+                if self.gap_count == GAPS_LOGGED {
+                    " (later gaps are counted, not logged)"
+                } else {
+                    ""
+                }
+            );
+        }
         if self.gaps.len() < MAX_GAPS_KEPT {
             self.gaps.push(gap);
         }
