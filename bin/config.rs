@@ -89,6 +89,16 @@ impl PignavConfig {
                 path.display()
             );
         }
+        // Below 2 intervals every jittered sample would be a gap (NaN fails the test too).
+        let gap_periods = cfg.mechanization.imu_gap_periods;
+        if gap_periods.is_nan() || gap_periods < 2.0 {
+            anyhow::bail!(
+                "{}: field 'mechanization.imu_gap_periods': must be at least 2 nominal IMU intervals \
+                 (inf: never coast), got {}",
+                path.display(),
+                cfg.mechanization.imu_gap_periods
+            );
+        }
         if let Err((field, message)) = cfg.writer.check() {
             anyhow::bail!("{}: field 'writer.{field}': {message}", path.display());
         }

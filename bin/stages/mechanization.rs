@@ -109,10 +109,20 @@ impl StageLogic for MechanizationStage {
                         }
                     };
                     let rejected = sd.stats().rejected();
+                    let coasted = sd.stats().coasted_gaps;
                     let state = *sd.step(&inc);
                     if sd.stats().rejected() > rejected {
                         // skipped and counted: no nav state (it would repeat the last time)
                         continue;
+                    }
+                    if sd.stats().coasted_gaps > coasted {
+                        tracing::warn!(
+                            "IMU gap of {:.6} s after t={} coasted (constant velocity, rolling on, \
+                             axis held; {:.0} nominal intervals)",
+                            inc.dt_s,
+                            inc.t_s - inc.dt_s,
+                            inc.dt_s / sd.nominal_dt_s().unwrap_or(inc.dt_s)
+                        );
                     }
                     let comp = sd.last_compensated().copied().unwrap_or(inc);
                     nav.push(NavStateWire::new(
@@ -141,6 +151,7 @@ impl StageLogic for MechanizationStage {
             ("increments_rejected_out_of_order".into(), s.rejected_out_of_order),
             ("increments_rejected_implausible".into(), s.rejected_implausible),
             ("corrections_rejected".into(), s.rejected_corrections),
+            ("imu_gaps_coasted".into(), s.coasted_gaps),
         ]
     }
 }

@@ -8,13 +8,16 @@
 //!   attitude, midpoint gravity/Coriolis, trapezoidal position), with freeze/thaw.
 //! - [`StaticAlignment`]: launcher levelling from static increments plus the surveyed
 //!   heading of `run.toml` `[start]`.
+//! - [`GapDetector`]: which increments are IMU gaps (coasted here, inflated in the filter).
 //!
 //! INTERFACE CONTRACT (implemented by the mechanization work; other stages code against it).
 
 mod alignment;
+pub mod gap;
 mod strapdown;
 
 pub use alignment::{AlignError, StaticAlignment, ALIGN_GRAVITY_TOLERANCE, ALIGN_MAX_RATE_RAD_S};
+pub use gap::GapDetector;
 pub use strapdown::{IncrementSnapshot, StepStats, Strapdown, StrapdownConfig, StrapdownSnapshot};
 
 use nalgebra::{Matrix3, Vector3};

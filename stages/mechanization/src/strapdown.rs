@@ -22,16 +22,41 @@
 //! start does not meet the state's time is integrated (its own dt) and counted as a
 //! discontinuity; the coning/sculling history is dropped across it.
 //!
+//! IMU gaps ([`crate::GapDetector`]: an increment longer than `imu_gap_periods` nominal
+//! intervals) are not integrated: the increment is not an integral of the motion over the
+//! gap (ingest builds it from the samples on either side), and integrating it let
+//! gravity act for the whole gap against one sample's specific force (98 m/s down after
+//! 10 s). The state coasts instead on the most plausible motion of a PIG: velocity
+//! constant in the local-level frame, the PIG rolling on about its axis at the roll rate
+//! of the last real increment while the axis keeps its direction (pitch and heading
+//! held), position from that velocity. Counted in [`StepStats::coasted_gaps`]; the filter
+//! inflates its covariance for the motion that could have happened instead. The roll rate
+//! drifts with the PIG's speed and the pipe may bend unseen, so the coast ends with
+//! degrees of tilt; the first quiet increment after the gap (|f| within
+//! [`RELEVEL_TOLERANCE_MPS2`] of gravity) levels it from its specific force, heading kept
+//! ([`StepStats::relevelled_gaps`]). The filter's corrections arrive a feedback delay
+//! later, and over that delay a tilt of degrees integrates second-order velocity errors
+//! (½ψ²g: 0.1 m/s² at 8°) that its linear error model cannot carry.
+//!
 //! The first increment (and the first after a discontinuity) has no Δθ_{k−1}: its coning
 //! and sculling terms are zero, a one-time error of (1/12)|Δθ_{k−1} × Δθ_k| (≈ 4e-9 rad
 //! when starting mid-way in a 4 rad/s rolling turn at 400 Hz, nothing from the launcher).
 
-use crate::NavState;
+use crate::{GapDetector, NavState};
 use nalgebra::{Matrix3, Vector3};
 use pignav_core::attitude::{dcm_from_rotation_vector, orthonormalize, wrap_pi};
 use pignav_core::earth::LocalEarth;
 use pignav_core::imu::ImuIncrement;
 use serde::{Deserialize, Serialize};
+
+/// A post-gap increment levels the tilt when its specific force magnitude is within this
+/// of the unaccelerated one (m/s²): 0.5 m/s² is a brisk surge, and the levelled tilt is
+/// then off by at most a/g ≈ 3°; a weld jolt is refused and the next increment tried.
+pub const RELEVEL_TOLERANCE_MPS2: f64 = 0.5;
+
+/// Seconds after a gap during which increments are tried for levelling (then the coast's
+/// tilt stays, for the filter to correct).
+pub const RELEVEL_WINDOW_S: f64 = 0.1;
 
 /// Settings of the mechanization (a `[mechanization]` table of pignav.toml).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -58,6 +83,10 @@ pub struct StrapdownConfig {
     /// Increments with a mean specific force above this (m/s²) are rejected as
     /// implausible (default 2000 m/s², ≈ 200 g, the range of shock-rated MEMS).
     pub max_specific_force_mps2: f64,
+    /// An increment longer than this many nominal intervals (the median of the stream's
+    /// first 16) is a gap and is coasted (default 10, [`crate::gap::DEFAULT_GAP_PERIODS`]).
+    /// `inf` turns coasting off (the increment is integrated as data).
+    pub imu_gap_periods: f64,
 }
 
 impl Default for StrapdownConfig {
@@ -70,6 +99,7 @@ impl Default for StrapdownConfig {
             time_tolerance_s: 1e-6,
             max_rate_rad_s: 100.0,
             max_specific_force_mps2: 2000.0,
+            imu_gap_periods: crate::gap::DEFAULT_GAP_PERIODS,
         }
     }
 }
@@ -92,6 +122,10 @@ pub struct StepStats {
     pub discontinuities: u64,
     /// Corrections ignored because a component was not finite.
     pub rejected_corrections: u64,
+    /// IMU gaps coasted across instead of integrated (not counted in `accepted`).
+    pub coasted_gaps: u64,
+    /// Coasted gaps whose tilt was levelled from the first quiet increment after them.
+    pub relevelled_gaps: u64,
 }
 
 impl StepStats {
@@ -125,6 +159,9 @@ pub struct Strapdown {
     accel_ned_prev_mps2: Vector3<f64>,
     steps_since_orthonormalize: u32,
     stats: StepStats,
+    gaps: GapDetector,
+    /// Until when after a coasted gap an increment may level the tilt.
+    relevel_until_t_s: Option<f64>,
 }
 
 impl Strapdown {
@@ -140,6 +177,8 @@ impl Strapdown {
             accel_ned_prev_mps2: Vector3::zeros(),
             steps_since_orthonormalize: 0,
             stats: StepStats::default(),
+            gaps: GapDetector::new(),
+            relevel_until_t_s: None,
         }
     }
 
@@ -192,12 +231,20 @@ impl Strapdown {
             self.stats.discontinuities += 1;
             self.history_valid = false;
         }
+        if self.gaps.observe(inc.dt_s, self.config.imu_gap_periods) {
+            self.coast(inc.t_s, inc.dt_s);
+            self.stats.coasted_gaps += 1;
+            return &self.state;
+        }
         let comp = ImuIncrement {
             t_s: inc.t_s,
             dt_s: inc.dt_s,
             dtheta_rad: inc.dtheta_rad - self.gyro_bias_rad_s * inc.dt_s,
             dv_mps: inc.dv_mps - self.accel_bias_mps2 * inc.dt_s,
         };
+        if let Some(until) = self.relevel_until_t_s {
+            self.relevel(&comp, until);
+        }
         self.integrate(&comp);
         self.last = Some(comp);
         self.history_valid = true;
@@ -314,6 +361,106 @@ impl Strapdown {
         self.accel_ned_prev_mps2 = dv_n / dt;
     }
 
+    /// The nominal interval of the stream once fixed (see [`GapDetector`]).
+    pub fn nominal_dt_s(&self) -> Option<f64> {
+        self.gaps.nominal_dt_s()
+    }
+
+    /// After a coasted gap: levels the tilt from this increment's specific force when it is
+    /// quiet (see [`RELEVEL_TOLERANCE_MPS2`]); the window closes when it did, or at `until`.
+    fn relevel(&mut self, comp: &ImuIncrement, until: f64) {
+        if comp.t_s > until {
+            self.relevel_until_t_s = None;
+            return;
+        }
+        let s = self.state;
+        let earth = LocalEarth::new(s.lat_rad, s.h_m);
+        let w_ie = earth.earth_rate_ned();
+        let w_en = earth.transport_rate_ned(&s.v_ned_mps);
+        // Unaccelerated specific force, Groves eq. 5.54 with v̇ = 0.
+        let f0 = -earth.gravity_ned() + (w_ie * 2.0 + w_en).cross(&s.v_ned_mps);
+        // Mean specific force resolved at the increment's start attitude, with the body's
+        // rotation over the increment compensated (Groves §5.5; without it a 15 °/s roll
+        // tilts the levelling by half an increment's roll, 3e-4 rad at 400 Hz).
+        let f_n = s.c_bn * (comp.dv_mps + rotation_compensation(&comp.dtheta_rad, &comp.dv_mps)) / comp.dt_s;
+        if (f_n.norm() - f0.norm()).abs() > RELEVEL_TOLERANCE_MPS2 {
+            return;
+        }
+        // The rotation taking the measured direction onto the expected one: its axis is
+        // normal to both (near-vertical) vectors, so it tilts and keeps the heading. The
+        // velocity turns with it: a PIG moves along its axis, and the axis's tilt error is
+        // the pipe's unseen bend, which turned the velocity as much (the coast held both).
+        let (a, b) = (f_n.normalize(), f0.normalize());
+        let axis = a.cross(&b);
+        let sin = axis.norm();
+        if sin > 0.0 {
+            let angle = sin.atan2(a.dot(&b));
+            let r = dcm_from_rotation_vector(&(axis * (angle / sin)));
+            self.state.c_bn = r * s.c_bn;
+            self.state.v_ned_mps = r * s.v_ned_mps;
+        }
+        self.relevel_until_t_s = None;
+        self.stats.relevelled_gaps += 1;
+    }
+
+    /// Coasts across an IMU gap ending at `t_s`, `dt_s` long (see the module notes). The
+    /// increment's own Δθ and Δv are not used; what is recorded as the last compensated
+    /// increment is the one the coasted motion implies, so the filter linearises about it.
+    fn coast(&mut self, t_s: f64, dt_s: f64) {
+        let s = self.state;
+        let v = s.v_ned_mps;
+        // Velocity is constant, so the geodetic rates are too: midpoint latitude and height.
+        let half = 0.5 * dt_s;
+        let lat_mid = s.lat_rad + half * self.geodetic_rate_prev.x;
+        let h_mid = s.h_m + half * self.geodetic_rate_prev.z;
+        let earth = LocalEarth::new(lat_mid, h_mid);
+        let w_ie = earth.earth_rate_ned();
+        let w_in = w_ie + earth.transport_rate_ned(&v);
+        // Roll rate relative to the local-level frame: ω_nb^b = ω_ib^b − C_n^b ω_in^n
+        // (Groves eq. 5.35), its along-axis part from the last real increment.
+        let roll_rate = self
+            .last
+            .map_or(0.0, |p| (p.rate_rad_s() - s.c_bn.tr_mul(&w_in)).x);
+        // Axis direction held in the local-level frame, rolled about body x: C_b^n R_x(φ̇ T).
+        let mut c_bn = s.c_bn * dcm_from_rotation_vector(&Vector3::new(roll_rate * dt_s, 0.0, 0.0));
+        self.steps_since_orthonormalize += 1;
+        let n = self.config.orthonormalize_every_n;
+        if n > 0 && self.steps_since_orthonormalize >= n {
+            c_bn = orthonormalize(&c_bn);
+            self.steps_since_orthonormalize = 0;
+        }
+        // Position from the constant velocity, Groves eq. 5.56 at the midpoint.
+        let rates = earth.geodetic_rates(&v);
+        let mut lon = s.lon_rad + rates.y * dt_s;
+        if lon.abs() > std::f64::consts::PI {
+            lon = wrap_pi(lon);
+        }
+        self.state = NavState {
+            t_s,
+            lat_rad: s.lat_rad + rates.x * dt_s,
+            lon_rad: lon,
+            h_m: s.h_m + rates.z * dt_s,
+            v_ned_mps: v,
+            c_bn,
+        };
+        // What an IMU would have measured on the coasted motion, resolved at the end
+        // attitude: ω_ib^b = φ̇ x̂ + C_n^b ω_in^n; f^b = C_n^b (−g + (2ω_ie + ω_en) × v), the
+        // specific force that holds v constant (Groves eq. 5.54 with v̇ = 0).
+        let w_ib_b = Vector3::new(roll_rate, 0.0, 0.0) + c_bn.tr_mul(&w_in);
+        let f_b = c_bn.tr_mul(&(-earth.gravity_ned() + (w_ie + w_in).cross(&v)));
+        self.last = Some(ImuIncrement {
+            t_s,
+            dt_s,
+            dtheta_rad: w_ib_b * dt_s,
+            dv_mps: f_b * dt_s,
+        });
+        // No coning/sculling history across a gap: the next increment starts afresh.
+        self.history_valid = false;
+        self.relevel_until_t_s = Some(t_s + RELEVEL_WINDOW_S);
+        self.geodetic_rate_prev = rates;
+        self.accel_ned_prev_mps2 = Vector3::zeros();
+    }
+
     /// Closed-loop feedback (see [`crate::NavCorrection`] for the sign conventions).
     /// A correction with a non-finite component is ignored and counted.
     pub fn apply_correction(&mut self, c: &crate::NavCorrection) {
@@ -354,6 +501,8 @@ impl Strapdown {
             accel_ned_prev_mps2: self.accel_ned_prev_mps2.into(),
             steps_since_orthonormalize: self.steps_since_orthonormalize,
             stats: self.stats,
+            gaps: self.gaps.clone(),
+            relevel_until_t_s: self.relevel_until_t_s,
         }
     }
 
@@ -386,6 +535,8 @@ impl Strapdown {
             accel_ned_prev_mps2: s.accel_ned_prev_mps2.into(),
             steps_since_orthonormalize: s.steps_since_orthonormalize,
             stats: s.stats,
+            gaps: s.gaps.clone(),
+            relevel_until_t_s: s.relevel_until_t_s,
         }
     }
 }
@@ -439,6 +590,12 @@ pub struct StrapdownSnapshot {
     pub accel_ned_prev_mps2: [f64; 3],
     pub steps_since_orthonormalize: u32,
     pub stats: StepStats,
+    /// The gap rule's nominal interval (absent in older snapshots: learnt afresh).
+    #[serde(default)]
+    pub gaps: GapDetector,
+    /// Open levelling window after a coasted gap.
+    #[serde(default)]
+    pub relevel_until_t_s: Option<f64>,
 }
 
 #[cfg(test)]
