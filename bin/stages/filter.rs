@@ -54,8 +54,12 @@ fn run_timing(run: &RunFolder) -> Result<RunTiming> {
 
 impl FilterStage {
     pub fn new(ctx: &StageContext) -> Result<Self> {
+        // One gap rule for both stages: the filter inflates exactly the steps the
+        // mechanization coasted.
+        let mut filter_config = ctx.config.filter.clone();
+        filter_config.imu_gap_periods = ctx.config.mechanization.imu_gap_periods;
         let filter = OnlineFilter::new(
-            ctx.config.filter.clone(),
+            filter_config,
             &ctx.run.config,
             run_timing(&ctx.run)?,
             ctx.delay_epochs,
@@ -177,7 +181,8 @@ impl StageLogic for FilterStage {
         self.flush(self.last_header, out)
     }
 
-    /// Updates the χ² gate refused (position = AGMs, launcher and receiver fixes).
+    /// Updates the χ² gate refused (position = AGMs, launcher and receiver fixes) and IMU
+    /// gaps propagated with the gap noise.
     fn counters(&self) -> Vec<(String, u64)> {
         let s = self.filter.ekf().map(|e| e.stats().clone()).unwrap_or_default();
         vec![
@@ -185,6 +190,7 @@ impl StageLogic for FilterStage {
             ("position_updates_inflated".into(), s.position_inflated),
             ("odometer_updates_rejected".into(), s.odometer.rejected),
             ("slip_exclusions".into(), s.slip_exclusions.iter().sum()),
+            ("imu_gaps_inflated".into(), s.imu_gaps),
         ]
     }
 }

@@ -88,6 +88,32 @@ pub struct FilterConfig {
     pub hold_margin_s: f64,
     /// Initial 1σ (deg) parked on unused clone states.
     pub clone_park_std_deg: f64,
+    // --- IMU gaps ---
+    /// A step longer than this many nominal IMU intervals is a gap the mechanization
+    /// coasted across. Not a `[filter]` key: the engine copies `[mechanization]
+    /// imu_gap_periods` here, so both stages call the same steps gaps (a snapshot keeps
+    /// it beside the config).
+    #[serde(skip)]
+    pub imu_gap_periods: f64,
+    /// 1σ of the PIG's acceleration along its axis while the IMU is silent (m/s²). The
+    /// coast holds the speed; over a gap of T it may have changed by this × T (a white
+    /// acceleration of density σ²T: speed 1σ σT, along-track position σT²/√3). 0.2: a
+    /// PIG's speed swings by about 1 m/s over several seconds in stalls and surges
+    /// (pipeline-short: 1–3 m/s). Also the 1σ of the epoch-mean horizontal acceleration
+    /// taken as zero by the levelling after a gap.
+    pub imu_gap_accel_std_mps2: f64,
+    /// 1σ of the pipe axis's turn rate (pitch and heading) while the IMU is silent (deg/s):
+    /// the coast holds the axis's direction, so over T it may be off by this × T. 1: a
+    /// field bend of a few degrees over several seconds is within 1σ; a factory bend
+    /// (tens of degrees in a second) inside a gap is beyond any linear model.
+    pub imu_gap_turn_rate_std_deg_s: f64,
+    /// 1σ error of the roll rate the coast rolls on (deg/s): a PIG's roll rate follows its
+    /// speed (pipeline-short: 6 ± 3 °/m), so a 0.3 m/s speed change moves it by 2 °/s.
+    pub imu_gap_roll_rate_std_deg_s: f64,
+    /// Seconds after an IMU gap during which each epoch levels the tilt from the
+    /// accelerometer ([`crate::Ekf::update_level`]). 1 s: ten epochs pin a coast's
+    /// degrees of tilt to a fraction of a degree, after which the NHC and odometer hold it.
+    pub imu_gap_level_s: f64,
 }
 
 impl Default for FilterConfig {
@@ -119,6 +145,11 @@ impl Default for FilterConfig {
             hold_std_deg: 0.05,
             hold_margin_s: 0.3,
             clone_park_std_deg: 10.0,
+            imu_gap_periods: pignav_mechanization::gap::DEFAULT_GAP_PERIODS,
+            imu_gap_accel_std_mps2: 0.2,
+            imu_gap_turn_rate_std_deg_s: 1.0,
+            imu_gap_roll_rate_std_deg_s: 2.0,
+            imu_gap_level_s: 1.0,
         }
     }
 }
@@ -147,6 +178,10 @@ impl FilterConfig {
             ("nhc_std_mps", self.nhc_std_mps),
             ("hold_std_deg", self.hold_std_deg),
             ("clone_park_std_deg", self.clone_park_std_deg),
+            ("imu_gap_accel_std_mps2", self.imu_gap_accel_std_mps2),
+            ("imu_gap_turn_rate_std_deg_s", self.imu_gap_turn_rate_std_deg_s),
+            ("imu_gap_roll_rate_std_deg_s", self.imu_gap_roll_rate_std_deg_s),
+            ("imu_gap_level_s", self.imu_gap_level_s),
         ];
         for (name, v) in positive {
             if !(v.is_finite() && v > 0.0) {

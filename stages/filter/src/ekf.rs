@@ -17,7 +17,9 @@
 use crate::chi2::chi2_quantile;
 use crate::config::{FilterConfig, JunctionModel};
 use crate::junction::Phase;
-use crate::model::{euler_sensitivity, system_matrix, BiasModel, Linearization, NoiseDensities};
+use crate::model::{
+    coast_matrix, euler_sensitivity, system_matrix, BiasModel, Linearization, NoiseDensities,
+};
 use crate::record::{EpochRecord, NavSnapshot};
 use crate::state::*;
 use crate::FilterError;
@@ -26,7 +28,7 @@ use pignav_core::attitude::{euler_from_dcm, skew, wrap_pi};
 use pignav_core::earth;
 use pignav_core::imu::ImuIncrement;
 use pignav_core::runfolder::RunConfig;
-use pignav_mechanization::{NavCorrection, NavState, Strapdown};
+use pignav_mechanization::{GapDetector, NavCorrection, NavState, Strapdown};
 use serde::{Deserialize, Serialize};
 
 /// Accepted / rejected counts of one kind of update.
@@ -57,6 +59,12 @@ pub struct FilterStats {
     pub segments_started: u64,
     /// Updates called outside an epoch (between `close_epoch` and the next due epoch).
     pub out_of_epoch_updates: u64,
+    /// IMU gaps propagated with the coast model and its inflation ([`Ekf::predict`]).
+    #[serde(default)]
+    pub imu_gaps: u64,
+    /// Levelling updates in the window after an IMU gap ([`Ekf::update_level`]).
+    #[serde(default)]
+    pub level: UpdateCount,
 }
 
 /// The outcome of one update call.
@@ -260,6 +268,54 @@ pub struct Ekf {
     /// χ² gate per group size (index = rows), from `gate_probability`.
     pub(crate) gates: [f64; MAX_GROUP + 1],
     pub(crate) work: Box<PropagationWork>,
+    /// Which IMU steps are gaps (the mechanization's rule on the same intervals).
+    pub(crate) gaps: GapDetector,
+    /// The levelling window after the last IMU gap, while it is open.
+    pub(crate) level: Option<LevelWindow>,
+}
+
+/// The nav-frame specific force summed over the current epoch, in the window after an
+/// IMU gap (`imu_gap_level_s`) where [`Ekf::update_level`] uses it.
+#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize)]
+pub(crate) struct LevelWindow {
+    pub(crate) until_t_s: f64,
+    pub(crate) dt_s: f64,
+    pub(crate) f_ned_dt: [f64; 3],
+}
+
+/// Most covariance sub-steps across one IMU gap: a clock jump of a day must not cost
+/// minutes (beyond 4000 × 25 ms = 100 s a sub-step simply gets longer).
+const MAX_GAP_SUBSTEPS: usize = 4000;
+
+/// The extra process noise of an IMU gap over one sub-step: what the PIG could have done
+/// that the coast did not (see the `imu_gap_*` settings): a speed change δs along the
+/// pipe axis u, a turn δθ of the axis (across u), which rotates the velocity with it, and
+/// a roll-angle error δφ about u. With ψ = −δθ − u δφ (C_est = (I + [ψ×]) C) and
+/// δv = [v×] δθ − u δs, over a sub-step dt of a gap of length T (white densities σ² T, so
+/// the variances added over the gap are (σ T)²):
+/// Q_vv = σ_s² uuᵀ + [v×] Q_θ [v×]ᵀ, Q_vψ = −[v×] Q_θ, Q_ψψ = Q_θ + σ_φ² uuᵀ, with
+/// Q_θ = σ_θ² (I − uuᵀ). The turn moves attitude and velocity together, so it is
+/// invisible to the non-holonomic constraint, as a PIG following its pipe is.
+#[derive(Debug, Clone, Copy)]
+struct GapNoise {
+    vv: Matrix3<f64>,
+    va: Matrix3<f64>,
+    aa: Matrix3<f64>,
+}
+
+impl GapNoise {
+    fn new(cfg: &FilterConfig, nav: &NavState, gap_s: f64, dt_s: f64) -> Self {
+        let u = nav.c_bn.column(0).into_owned();
+        let uu = u * u.transpose();
+        let k = gap_s * dt_s;
+        let q_theta = (Matrix3::identity() - uu) * (cfg.imu_gap_turn_rate_std_deg_s.to_radians().powi(2) * k);
+        let vx = skew(&nav.v_ned_mps);
+        Self {
+            vv: uu * (cfg.imu_gap_accel_std_mps2.powi(2) * k) + vx * q_theta * vx.transpose(),
+            va: -(vx * q_theta),
+            aa: q_theta + uu * (cfg.imu_gap_roll_rate_std_deg_s.to_radians().powi(2) * k),
+        }
+    }
 }
 
 /// Largest update group (rows) with a cached gate.
@@ -506,6 +562,8 @@ impl Ekf {
             stats: FilterStats::default(),
             gates: gate_table(cfg_gate),
             work: Box::new(PropagationWork::new()),
+            gaps: GapDetector::new(),
+            level: None,
         })
     }
 
@@ -544,8 +602,17 @@ impl Ekf {
         if !(inc.dt_s > 0.0 && inc.dt_s.is_finite()) {
             return self.in_epoch;
         }
+        if self.gaps.observe(inc.dt_s, self.cfg.imu_gap_periods) {
+            return self.predict_gap(nav, inc);
+        }
         let c = &nav.c_bn;
         let f_ned_dt = c * inc.dv_mps;
+        if let Some(l) = self.level.as_mut() {
+            l.dt_s += inc.dt_s;
+            for i in 0..3 {
+                l.f_ned_dt[i] += f_ned_dt[i];
+            }
+        }
         let a = &mut self.prop;
         a.dt_s += inc.dt_s;
         a.samples += 1;
@@ -568,6 +635,55 @@ impl Ekf {
         }
         if !self.in_epoch && nav.t_s >= self.next_epoch_t_s - 1e-9 {
             self.propagate();
+            self.p_pred = self.p;
+            self.in_epoch = true;
+        }
+        self.in_epoch
+    }
+
+    /// The time update across an IMU gap the mechanization coasted (`nav` after the coast,
+    /// `inc` the coasted motion's increment). The samples before the gap close their own
+    /// propagation; the gap is propagated in `propagate_interval_s` sub-steps with the
+    /// coast's error model ([`coast_matrix`]: velocity and attitude errors held, position
+    /// following the velocity) and the gap noise added, so P_{k|k−1} says what went
+    /// unmeasured and the odometer, NHC, holds and AGMs that follow can pull the state back
+    /// instead of being gated out. The odometer interval and the junction hold restart
+    /// after the gap (the INS side of an interval across it is the coast, not a
+    /// measurement, and the pipe may have turned unseen), and the levelling window opens
+    /// ([`Ekf::update_level`]).
+    fn predict_gap(&mut self, nav: &NavState, inc: &ImuIncrement) -> bool {
+        self.propagate();
+        let gap_s = inc.dt_s;
+        // propagate_interval_s may be 0 (every sample): a gap has no samples, so a quarter
+        // epoch (the default interval) bounds the sub-step count instead.
+        let sub = self.cfg.propagate_interval_s.max(self.cfg.epoch_s / 4.0);
+        let n = ((gap_s / sub).ceil() as usize).clamp(1, MAX_GAP_SUBSTEPS);
+        let dt = gap_s / n as f64;
+        let lin = Linearization {
+            lat_rad: nav.lat_rad,
+            h_m: nav.h_m,
+            v_ned_mps: nav.v_ned_mps,
+            // Not used by the coast's F (no specific force is integrated).
+            f_ned_mps2: Vector3::zeros(),
+            c_bn: nav.c_bn,
+        };
+        let f = coast_matrix(&lin, &self.bias);
+        let noise = GapNoise::new(&self.cfg, nav, gap_s, dt);
+        for _ in 0..n {
+            self.propagate_over(&f, dt, Some(&noise));
+        }
+        let vb = nav.c_bn.tr_mul(&nav.v_ned_mps);
+        self.epoch_motion.add(&vb, inc);
+        self.odo = OdoState::default();
+        self.hold = None;
+        self.level = Some(LevelWindow {
+            until_t_s: nav.t_s + self.cfg.imu_gap_level_s,
+            ..LevelWindow::default()
+        });
+        self.distance_m += nav.v_ned_mps.norm() * gap_s;
+        self.last_nav = *nav;
+        self.stats.imu_gaps += 1;
+        if !self.in_epoch && nav.t_s >= self.next_epoch_t_s - 1e-9 {
             self.p_pred = self.p;
             self.in_epoch = true;
         }
@@ -603,22 +719,38 @@ impl Ekf {
             c_bn: Matrix3::from_column_slice(&a.c_dt) / a.dt_s,
         };
         let f = system_matrix(&lin, &self.bias);
+        self.propagate_over(&f, a.dt_s, None);
+        self.prop = PropAccum::default();
+    }
+
+    /// One propagation of P, x̂ and Φ_epoch over `dt` with system matrix `f`, with an IMU
+    /// gap's extra noise when given (added after the sensor noise, so without it the
+    /// arithmetic is that of every other propagation).
+    fn propagate_over(&mut self, f: &Matrix, dt: f64, gap: Option<&GapNoise>) {
         // Φ = I + F Δt with F sparse (~60 of N² entries): Φ P Φᵀ = P + Δt(FP + (FP)ᵀ) + Δt² (FP)Fᵀ
         // costs a tenth of the dense triple product, identical to rounding.
-        let dt = a.dt_s;
         let w = &mut self.work;
-        w.fs.fill_scaled(&f, dt);
+        w.fs.fill_scaled(f, dt);
         phi_p_phit_with(&mut self.p, &w.fs, &mut w.scratch, &mut w.fp, &mut w.fpft);
         let q = self.noise.discrete(dt, MAX_FILTER_WHEELS);
         for (i, qi) in q.iter().enumerate() {
             self.p[(i, i)] += qi;
+        }
+        if let Some(g) = gap {
+            for i in 0..3 {
+                for j in 0..3 {
+                    self.p[(VEL + i, VEL + j)] += g.vv[(i, j)];
+                    self.p[(VEL + i, ATT + j)] += g.va[(i, j)];
+                    self.p[(ATT + i, VEL + j)] += g.va[(j, i)];
+                    self.p[(ATT + i, ATT + j)] += g.aa[(i, j)];
+                }
+            }
         }
         symmetrize(&mut self.p);
         self.x += w.fs.mul_vec(&self.x);
         // Φ_epoch ← Φ_epoch + (F Δt) Φ_epoch, the product in `fp` (free again).
         w.fs.mul_into(&self.phi_epoch, &mut w.scratch, &mut w.fp);
         self.phi_epoch += w.fp;
-        self.prop = PropAccum::default();
         self.stats.propagations += 1;
     }
 
@@ -749,12 +881,63 @@ impl Ekf {
         h
     }
 
+    /// Levelling after an IMU gap: for `imu_gap_level_s` after it, the mean horizontal
+    /// acceleration of the PIG over each epoch is taken as zero ± `imu_gap_accel_std_mps2`.
+    /// The coast leaves the tilt degrees off (the roll rate changed, the pipe bent), and a
+    /// tilt ψ shows at once as a horizontal INS acceleration ψ × f (the accelerometer
+    /// levelling of the launcher, while moving): the NHC and the odometer see it only as
+    /// the velocity error it integrates to, compared as interval means with the velocity at
+    /// the interval's end, which under-reads a fast-growing error by half and left the
+    /// tilt estimate halfway with a collapsed covariance. With the nominal
+    /// â = f̂ⁿ + g − (2ω_ie + ω_en) × v and f̂ⁿ = (I + [ψ×]) fⁿ + C b_a (Groves eq. 14.65):
+    /// â − a = −[f̂ⁿ×] ψ + C b_a, measured against a = 0 (north and east rows: the down row
+    /// holds no tilt). No-op outside the window; a jolt the gate refuses is counted.
+    pub fn update_level(&mut self, nav: &NavState) -> UpdateReport {
+        self.note_update_time();
+        let mut rep = UpdateReport::none();
+        let Some(l) = self.level else {
+            return rep;
+        };
+        if nav.t_s >= l.until_t_s - 1e-9 {
+            self.level = None;
+        } else {
+            self.level = Some(LevelWindow {
+                until_t_s: l.until_t_s,
+                ..LevelWindow::default()
+            });
+        }
+        if l.dt_s <= 0.0 {
+            return rep;
+        }
+        let f = Vector3::from(l.f_ned_dt) / l.dt_s;
+        let w_ie = earth::earth_rate_ned(nav.lat_rad);
+        let w_en = earth::transport_rate_ned(nav.lat_rad, nav.h_m, &nav.v_ned_mps);
+        let a = f + earth::gravity_ned(nav.lat_rad, nav.h_m) - (w_ie * 2.0 + w_en).cross(&nav.v_ned_mps);
+        let fx = skew(&f);
+        let r = self.cfg.imu_gap_accel_std_mps2.powi(2);
+        let rows: Vec<MeasRow> = (0..2)
+            .map(|i| {
+                let mut h = Row::zeros();
+                fill3(&mut h, ATT, &fx.row(i).into_owned());
+                fill3(&mut h, BA, &(-nav.c_bn.row(i).into_owned()));
+                MeasRow { h, y: -a[i], r }
+            })
+            .collect();
+        self.count(&mut rep, &rows, |s| &mut s.level);
+        rep
+    }
+
     /// Non-holonomic constraint: zero mean lateral and vertical body velocity over the epoch.
     pub fn update_nhc(&mut self, nav: &NavState) -> UpdateReport {
         self.note_update_time();
         let mut rep = UpdateReport::none();
         let m = self.epoch_motion;
-        if m.dt_s <= 0.0 {
+        // Not in the levelling window after an IMU gap: speed and tilt are then both off by
+        // far more than the NHC resolves, and their product (a speed error along the old
+        // axis seen across the corrected one, 2 m/s × 3° = 0.1 m/s against 0.005) is a
+        // second-order term the linear model lacks, which made the NHC "measure" the speed.
+        // The window outlasts an odometer interval, so the wheels fix the speed first.
+        if m.dt_s <= 0.0 || self.level.is_some() {
             return rep;
         }
         let l = Vector3::from(self.cfg.nhc_lever_arm_m);

@@ -111,6 +111,21 @@ pub fn system_matrix(lin: &Linearization, bias: &BiasModel) -> Matrix {
     f
 }
 
+/// F across an IMU gap the mechanization coasted: the coast integrates no IMU data, so
+/// nothing couples attitude or sensor errors into velocity, or velocity into attitude
+/// (δv̇ = 0, ψ̇ = 0 up to the gap noise); only the position follows the velocity (the
+/// same δṙ block as [`system_matrix`]) and the biases keep their Gauss–Markov decay.
+pub fn coast_matrix(lin: &Linearization, bias: &BiasModel) -> Matrix {
+    let mut f = Matrix::zeros();
+    f.fixed_view_mut::<3, 3>(POS, POS).copy_from(&position_block(lin));
+    f.fixed_view_mut::<3, 3>(POS, VEL).copy_from(&Matrix3::identity());
+    for i in 0..3 {
+        f[(BG + i, BG + i)] = -1.0 / bias.gyro_tau_s;
+        f[(BA + i, BA + i)] = -1.0 / bias.accel_tau_s;
+    }
+    f
+}
+
 /// Diagonal continuous process-noise spectral densities (per state, units²/s).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct NoiseDensities {

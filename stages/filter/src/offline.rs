@@ -154,7 +154,11 @@ pub fn run_offline_streaming(
     let rc = &run.config;
     let nav0 = align(run)?;
     let t_static_end = nav0.t_s + rc.start.static_s;
-    let mut sd = Strapdown::new(nav0, StrapdownConfig::default());
+    let sd_cfg = StrapdownConfig {
+        imu_gap_periods: cfg.imu_gap_periods,
+        ..StrapdownConfig::default()
+    };
+    let mut sd = Strapdown::new(nav0, sd_cfg);
     let mut ekf = Ekf::new(cfg.clone(), rc, &nav0)?;
     let agms = run.agms()?;
     let agm_std = rc
@@ -211,6 +215,7 @@ pub fn run_offline_streaming(
             if cfg.standstill_zupt && standstill {
                 ekf.update_static(&nav);
             } else {
+                ekf.update_level(&nav);
                 ekf.update_nhc(&nav);
                 if let Some((_, f)) = fix {
                     ekf.update_odometer(&nav, f.t_s, &f.d[..wheels]);

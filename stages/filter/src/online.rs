@@ -433,6 +433,7 @@ impl OnlineFilter {
             if cfg.standstill_zupt && standstill {
                 ekf.update_static(nav);
             } else {
+                ekf.update_level(nav);
                 ekf.update_nhc(nav);
                 if let Some((_, f)) = fix {
                     ekf.update_odometer(nav, f.t_s, &f.d[..wheels]);

@@ -33,6 +33,18 @@ pub struct EkfSnapshot {
     in_epoch: bool,
     distance_m: f64,
     stats: FilterStats,
+    /// Absent in older snapshots: the nominal IMU interval is learnt afresh.
+    #[serde(default)]
+    gaps: pignav_mechanization::GapDetector,
+    #[serde(default)]
+    level: Option<crate::ekf::LevelWindow>,
+    /// `config.imu_gap_periods`, which is no config key (set by the engine).
+    #[serde(default = "default_gap_periods")]
+    imu_gap_periods: f64,
+}
+
+fn default_gap_periods() -> f64 {
+    pignav_mechanization::gap::DEFAULT_GAP_PERIODS
 }
 
 impl Ekf {
@@ -61,6 +73,9 @@ impl Ekf {
             in_epoch: self.in_epoch,
             distance_m: self.distance_m,
             stats: self.stats.clone(),
+            gaps: self.gaps.clone(),
+            level: self.level,
+            imu_gap_periods: self.cfg.imu_gap_periods,
         }
     }
 
@@ -99,7 +114,12 @@ impl Ekf {
             stats: s.stats,
             gates: crate::ekf::gate_table(s.config.gate_probability),
             work: Box::new(crate::ekf::PropagationWork::new()),
-            cfg: s.config,
+            gaps: s.gaps,
+            level: s.level,
+            cfg: FilterConfig {
+                imu_gap_periods: s.imu_gap_periods,
+                ..s.config
+            },
         })
     }
 }

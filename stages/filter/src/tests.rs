@@ -773,3 +773,209 @@ fn a_long_wait_for_the_next_odometer_sample_keeps_memory_bounded_and_the_sums_ex
         m.dt_s
     );
 }
+
+/// 2 s of 100 Hz steps at `nav` (frozen, unaccelerated), epochs closed: the filter then
+/// knows the stream's nominal interval.
+fn run_steps(ekf: &mut Ekf, nav: &mut NavState, secs: f64) {
+    let dt = 0.01;
+    for _ in 0..(secs / dt).round() as usize {
+        nav.t_s += dt;
+        let inc = ImuIncrement {
+            t_s: nav.t_s,
+            dt_s: dt,
+            dtheta_rad: Vector3::zeros(),
+            dv_mps: nav.c_bn.tr_mul(&Vector3::new(0.0, 0.0, -9.8)) * dt,
+        };
+        if ekf.predict(nav, &inc) {
+            let c = ekf.feedback();
+            ekf.close_epoch(&nav.corrected(&c));
+        }
+    }
+}
+
+/// The step across a 10 s IMU gap at `nav` (the coast's increment).
+fn gap_step(ekf: &mut Ekf, nav: &mut NavState, gap_s: f64) -> bool {
+    nav.t_s += gap_s;
+    let inc = ImuIncrement {
+        t_s: nav.t_s,
+        dt_s: gap_s,
+        dtheta_rad: Vector3::zeros(),
+        dv_mps: nav.c_bn.tr_mul(&Vector3::new(0.0, 0.0, -9.8)) * gap_s,
+    };
+    ekf.predict(nav, &inc)
+}
+
+#[test]
+fn an_imu_gap_inflates_velocity_and_attitude_by_the_motion_it_could_hide() {
+    // Heading north at 1.5 m/s, body x = north: u = N.
+    let mut nav = level_north(1.5);
+    let mut ekf = Ekf::new(FilterConfig::default(), &run_config(), &nav).unwrap();
+    run_steps(&mut ekf, &mut nav, 2.0);
+    let before = *ekf.covariance();
+    let gap_s = 10.0;
+    assert!(gap_step(&mut ekf, &mut nav, gap_s), "the gap's end is an epoch");
+    let p = *ekf.covariance();
+    assert_eq!(ekf.stats().imu_gaps, 1);
+    let d = |i: usize, j: usize| p[(i, j)] - before[(i, j)];
+    let cfg = FilterConfig::default();
+    let (sa, st, sr) = (
+        cfg.imu_gap_accel_std_mps2,
+        cfg.imu_gap_turn_rate_std_deg_s.to_radians(),
+        cfg.imu_gap_roll_rate_std_deg_s.to_radians(),
+    );
+    let close = |got: f64, want: f64| (got - want).abs() <= 0.02 * want;
+    // Speed along the axis: (σ_a T)² = 4 (m/s)²; the coast holds the velocity error.
+    assert!(close(d(VEL, VEL), (sa * gap_s).powi(2)), "{}", d(VEL, VEL));
+    // Across it the velocity turns with the axis: (v σ_θ T)².
+    assert!(
+        close(d(VEL + 1, VEL + 1), (1.5 * st * gap_s).powi(2)),
+        "{}",
+        d(VEL + 1, VEL + 1)
+    );
+    // Roll about u = N, turn about E and D.
+    assert!(close(d(ATT, ATT), (sr * gap_s).powi(2)), "{}", d(ATT, ATT));
+    assert!(
+        close(d(ATT + 1, ATT + 1), (st * gap_s).powi(2)),
+        "{}",
+        d(ATT + 1, ATT + 1)
+    );
+    assert!(
+        close(d(ATT + 2, ATT + 2), (st * gap_s).powi(2)),
+        "{}",
+        d(ATT + 2, ATT + 2)
+    );
+    // Position along u: the speed noise integrated twice, σ_a² T⁴/3, plus the velocity
+    // error the gap started with carried over T (the launcher's 1° tilt for 2 s).
+    let carried = before[(VEL, VEL)] * gap_s * gap_s + 2.0 * before[(POS, VEL)] * gap_s;
+    assert!(
+        close(d(POS, POS), sa * sa * gap_s.powi(4) / 3.0 + carried),
+        "{}",
+        d(POS, POS)
+    );
+    // What the NHC sees, the body's lateral (δv_E − v ψ_D) and vertical (δv_D + v ψ_E)
+    // velocity error, hardly grows: the turn moves velocity and axis together.
+    let lateral = d(VEL + 1, VEL + 1) - 3.0 * d(VEL + 1, ATT + 2) + 2.25 * d(ATT + 2, ATT + 2);
+    let vertical = d(VEL + 2, VEL + 2) + 3.0 * d(VEL + 2, ATT + 1) + 2.25 * d(ATT + 1, ATT + 1);
+    assert!(lateral.abs() < 1e-3 * d(VEL + 1, VEL + 1), "{lateral}");
+    assert!(vertical.abs() < 1e-3 * d(VEL + 2, VEL + 2), "{vertical}");
+    // The epoch's P_{k|k−1} is the inflated P: the smoother sees the gap as process noise.
+    let c = ekf.feedback();
+    let rec = ekf.close_epoch(&nav.corrected(&c));
+    assert_eq!(rec.p_pred, p);
+}
+
+#[test]
+fn after_a_gap_the_tilt_is_levelled_from_the_accelerometer() {
+    let truth = level_north(1.5);
+    let mut nav = truth;
+    let mut ekf = Ekf::new(FilterConfig::default(), &run_config(), &nav).unwrap();
+    run_steps(&mut ekf, &mut nav, 2.0);
+    assert!(gap_step(&mut ekf, &mut nav, 10.0));
+    let c = ekf.feedback();
+    ekf.close_epoch(&nav.corrected(&c));
+    // The coast left 2° of tilt about north and −1.5° about east; the PIG moves steadily.
+    let psi = Vector3::new(2f64.to_radians(), -1.5f64.to_radians(), 0.0);
+    nav.c_bn = pignav_core::attitude::dcm_from_rotation_vector(&psi) * truth.c_bn;
+    let g = earth::gravity_ned(nav.lat_rad, nav.h_m);
+    let w = earth::earth_rate_ned(nav.lat_rad) * 2.0
+        + earth::transport_rate_ned(nav.lat_rad, nav.h_m, &nav.v_ned_mps);
+    let f_true_b = truth.c_bn.tr_mul(&(-g + w.cross(&nav.v_ned_mps)));
+    let mut due = false;
+    while !due {
+        nav.t_s += 0.01;
+        let inc = ImuIncrement {
+            t_s: nav.t_s,
+            dt_s: 0.01,
+            dtheta_rad: Vector3::zeros(),
+            dv_mps: f_true_b * 0.01,
+        };
+        due = ekf.predict(&nav, &inc);
+    }
+    let rep = ekf.update_level(&nav);
+    assert_eq!((rep.rows_used, ekf.stats().level.accepted), (2, 1));
+    let x = ekf.error_state();
+    // σ 10–20° against a measurement good to 0.2 m/s² / g = 1.2°: x̂ takes nearly all.
+    for i in 0..2 {
+        assert!(
+            (x[ATT + i] - psi[i]).abs() < 0.02 * psi[i].abs(),
+            "{i}: {} vs {}",
+            x[ATT + i],
+            psi[i]
+        );
+    }
+    // The NHC waits for the window to close (the odometer fixes the speed first).
+    assert_eq!(ekf.update_nhc(&nav).rows_used, 0);
+}
+
+#[test]
+fn a_stream_without_gaps_gives_the_same_bits_whatever_the_gap_threshold() {
+    let run = |periods: f64| {
+        let cfg = FilterConfig {
+            imu_gap_periods: periods,
+            ..FilterConfig::default()
+        };
+        let mut nav = moving_state();
+        let mut ekf = Ekf::new(cfg, &run_config(), &nav).unwrap();
+        let mut recs = Vec::new();
+        for k in 0..800 {
+            // 400 Hz with one 9-interval hole (below the default threshold of 10).
+            let dt = if k == 300 { 9.0 * 0.0025 } else { 0.0025 };
+            nav.t_s += dt;
+            if ekf.predict(&nav, &increment(nav.t_s, dt)) {
+                ekf.update_nhc(&nav);
+                let c = ekf.feedback();
+                recs.push(ekf.close_epoch(&nav.corrected(&c)));
+            }
+        }
+        assert_eq!(ekf.stats().imu_gaps, 0);
+        recs
+    };
+    let (a, b) = (run(10.0), run(f64::INFINITY));
+    assert_eq!(a.len(), b.len());
+    for (x, y) in a.iter().zip(&b) {
+        assert_eq!(x.p_post, y.p_post);
+        assert_eq!(x.correction, y.correction);
+    }
+}
+
+#[test]
+fn freeze_thaw_inside_a_gap_s_levelling_window_is_bit_identical() {
+    let cfg = FilterConfig {
+        imu_gap_periods: 20.0,
+        ..FilterConfig::default()
+    };
+    let mut nav = level_north(1.5);
+    let mut a = Ekf::new(cfg, &run_config(), &nav).unwrap();
+    run_steps(&mut a, &mut nav, 1.0);
+    assert!(gap_step(&mut a, &mut nav, 5.0));
+    let c = a.feedback();
+    a.close_epoch(&nav.corrected(&c));
+    let json = serde_json::to_string(&a.freeze()).unwrap();
+    let mut b = Ekf::thaw(serde_json::from_str(&json).unwrap()).unwrap();
+    assert_eq!(b.config().imu_gap_periods, 20.0);
+    let mut nav_b = nav;
+    for k in 0..300 {
+        // A 15-interval hole: data under a threshold of 20, for both.
+        let dt = if k == 150 { 0.15 } else { 0.01 };
+        for (ekf, nav) in [(&mut a, &mut nav), (&mut b, &mut nav_b)] {
+            nav.t_s += dt;
+            let inc = ImuIncrement {
+                t_s: nav.t_s,
+                dt_s: dt,
+                dtheta_rad: Vector3::zeros(),
+                dv_mps: nav.c_bn.tr_mul(&Vector3::new(0.02, 0.0, -9.8)) * dt,
+            };
+            if ekf.predict(nav, &inc) {
+                ekf.update_level(nav);
+                ekf.update_nhc(nav);
+                let c = ekf.feedback();
+                *nav = nav.corrected(&c);
+                ekf.close_epoch(nav);
+            }
+        }
+        assert_eq!(a.covariance(), b.covariance());
+        assert_eq!(a.error_state(), b.error_state());
+    }
+    assert_eq!(a.stats(), b.stats());
+    assert_eq!((a.stats().imu_gaps, a.stats().level.accepted), (1, 10));
+}
