@@ -32,9 +32,10 @@
 //! held), position from that velocity. Counted in [`StepStats::coasted_gaps`]; the filter
 //! inflates its covariance for the motion that could have happened instead. The roll rate
 //! drifts with the PIG's speed and the pipe may bend unseen, so the coast ends with
-//! degrees of tilt; the first quiet increment after the gap (|f| within
-//! [`RELEVEL_TOLERANCE_MPS2`] of gravity) levels it from its specific force, heading kept
-//! ([`StepStats::relevelled_gaps`]). The filter's corrections arrive a feedback delay
+//! degrees of tilt (8° of roll, 2.3° of pitch after 10 s on pipeline-short); the first
+//! quiet increment after the gap (|f| within [`RELEVEL_TOLERANCE_MPS2`] of gravity) sets
+//! the roll from its specific force, and after gaps of [`RELEVEL_PITCH_MIN_GAP_S`] or more
+//! the pitch too, turning the velocity with the axis ([`StepStats::relevelled_gaps`]). The filter's corrections arrive a feedback delay
 //! later, and over that delay a tilt of degrees integrates second-order velocity errors
 //! (½ψ²g: 0.1 m/s² at 8°) that its linear error model cannot carry.
 //!
@@ -50,12 +51,21 @@ use pignav_core::imu::ImuIncrement;
 use serde::{Deserialize, Serialize};
 
 /// A post-gap increment levels the tilt when its specific force magnitude is within this
-/// of the unaccelerated one (m/s²): 0.5 m/s² is a brisk surge, and the levelled tilt is
-/// then off by at most a/g ≈ 3°; a weld jolt is refused and the next increment tried.
+/// of the unaccelerated one (m/s²): a cross-axis acceleration of 0.5 m/s² tilts the
+/// levelled roll by at most a/g ≈ 3°; a weld jolt or a tight bend's centripetal
+/// acceleration is refused and the next increment tried.
 pub const RELEVEL_TOLERANCE_MPS2: f64 = 0.5;
 
+/// Gaps at least this long (s) level the pitch too. A speed change under way tilts a
+/// levelled pitch by a/g (1.7° at 0.3 m/s², the 0.1 s gap of tests/bad_input_cli.rs: 105
+/// wheel rows gated out), while a coast holds the axis through whatever the pipe did: after
+/// 2 s of a field bend (~1 °/s) the held pitch is off by as much, after 10 s through
+/// pipeline-short's −4° bend by 2.3°. Shorter gaps level the roll only, which along-axis
+/// acceleration does not touch.
+pub const RELEVEL_PITCH_MIN_GAP_S: f64 = 2.0;
+
 /// Seconds after a gap during which increments are tried for levelling (then the coast's
-/// tilt stays, for the filter to correct).
+/// roll stays, for the filter to correct).
 pub const RELEVEL_WINDOW_S: f64 = 0.1;
 
 /// Settings of the mechanization (a `[mechanization]` table of pignav.toml).
@@ -162,6 +172,8 @@ pub struct Strapdown {
     gaps: GapDetector,
     /// Until when after a coasted gap an increment may level the tilt.
     relevel_until_t_s: Option<f64>,
+    /// The gap was long enough to level the pitch too ([`RELEVEL_PITCH_MIN_GAP_S`]).
+    relevel_pitch: bool,
 }
 
 impl Strapdown {
@@ -179,6 +191,7 @@ impl Strapdown {
             stats: StepStats::default(),
             gaps: GapDetector::new(),
             relevel_until_t_s: None,
+            relevel_pitch: false,
         }
     }
 
@@ -366,8 +379,9 @@ impl Strapdown {
         self.gaps.nominal_dt_s()
     }
 
-    /// After a coasted gap: levels the tilt from this increment's specific force when it is
-    /// quiet (see [`RELEVEL_TOLERANCE_MPS2`]); the window closes when it did, or at `until`.
+    /// After a coasted gap: levels the roll (and after a long gap the pitch) from this
+    /// increment's specific force when it is quiet (see [`RELEVEL_TOLERANCE_MPS2`]); the
+    /// window closes when it did, or at `until`.
     fn relevel(&mut self, comp: &ImuIncrement, until: f64) {
         if comp.t_s > until {
             self.relevel_until_t_s = None;
@@ -386,18 +400,30 @@ impl Strapdown {
         if (f_n.norm() - f0.norm()).abs() > RELEVEL_TOLERANCE_MPS2 {
             return;
         }
-        // The rotation taking the measured direction onto the expected one: its axis is
-        // normal to both (near-vertical) vectors, so it tilts and keeps the heading. The
-        // velocity turns with it: a PIG moves along its axis, and the axis's tilt error is
-        // the pipe's unseen bend, which turned the velocity as much (the coast held both).
-        let (a, b) = (f_n.normalize(), f0.normalize());
-        let axis = a.cross(&b);
-        let sin = axis.norm();
-        if sin > 0.0 {
-            let angle = sin.atan2(a.dot(&b));
-            let r = dcm_from_rotation_vector(&(axis * (angle / sin)));
-            self.state.c_bn = r * s.c_bn;
-            self.state.v_ned_mps = r * s.v_ned_mps;
+        if self.relevel_pitch {
+            // The rotation taking the measured direction onto the expected one: its axis is
+            // normal to both (near-vertical) vectors, so it tilts and keeps the heading. The
+            // velocity turns with it: a PIG moves along its axis, and the axis's tilt error
+            // is the pipe's unseen bend, which turned the velocity as much (the coast held
+            // both).
+            let (a, b) = (f_n.normalize(), f0.normalize());
+            let axis = a.cross(&b);
+            let sin = axis.norm();
+            if sin > 0.0 {
+                let angle = sin.atan2(a.dot(&b));
+                let r = dcm_from_rotation_vector(&(axis * (angle / sin)));
+                self.state.c_bn = r * s.c_bn;
+                self.state.v_ned_mps = r * s.v_ned_mps;
+            }
+        } else {
+            // Roll only: the angle about the body axis between the measured and the
+            // expected specific force's (y, z) parts, roll = atan2(−f_y, −f_z) (Groves
+            // eq. 5.101), which the PIG's acceleration along its axis (f_x) does not touch.
+            let f_b = s.c_bn.tr_mul(&f_n);
+            let f0_b = s.c_bn.tr_mul(&f0);
+            let d_roll = wrap_pi((-f_b.y).atan2(-f_b.z) - (-f0_b.y).atan2(-f0_b.z));
+            // C_b^n R_x(δφ): the body turned about its own axis.
+            self.state.c_bn = s.c_bn * dcm_from_rotation_vector(&Vector3::new(d_roll, 0.0, 0.0));
         }
         self.relevel_until_t_s = None;
         self.stats.relevelled_gaps += 1;
@@ -457,6 +483,7 @@ impl Strapdown {
         // No coning/sculling history across a gap: the next increment starts afresh.
         self.history_valid = false;
         self.relevel_until_t_s = Some(t_s + RELEVEL_WINDOW_S);
+        self.relevel_pitch = dt_s >= RELEVEL_PITCH_MIN_GAP_S;
         self.geodetic_rate_prev = rates;
         self.accel_ned_prev_mps2 = Vector3::zeros();
     }
@@ -503,6 +530,7 @@ impl Strapdown {
             stats: self.stats,
             gaps: self.gaps.clone(),
             relevel_until_t_s: self.relevel_until_t_s,
+            relevel_pitch: self.relevel_pitch,
         }
     }
 
@@ -537,6 +565,7 @@ impl Strapdown {
             stats: s.stats,
             gaps: s.gaps.clone(),
             relevel_until_t_s: s.relevel_until_t_s,
+            relevel_pitch: s.relevel_pitch,
         }
     }
 }
@@ -596,6 +625,9 @@ pub struct StrapdownSnapshot {
     /// Open levelling window after a coasted gap.
     #[serde(default)]
     pub relevel_until_t_s: Option<f64>,
+    /// Whether that levelling includes the pitch.
+    #[serde(default)]
+    pub relevel_pitch: bool,
 }
 
 #[cfg(test)]

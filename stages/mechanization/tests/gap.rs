@@ -168,24 +168,21 @@ fn a_thawed_mechanization_knows_the_nominal_interval() {
     assert_eq!(sd.stats(), thawed.stats());
 }
 
-/// The coasted state of `sd` with its attitude and velocity turned by `tilt` (rad, NED):
-/// what a pipe bend or a drifting roll rate inside the gap leaves.
-fn tilted(sd: &Strapdown, tilt: Vector3<f64>) -> Strapdown {
-    let r = pignav_core::attitude::dcm_from_rotation_vector(&tilt);
+/// The coasted state of `sd` with its roll and pitch off by `d_roll` and `d_pitch` (rad):
+/// what a drifting roll rate and a pipe bend inside the gap leave.
+fn tilted(sd: &Strapdown, d_roll: f64, d_pitch: f64) -> Strapdown {
+    let (r, p, h) = sd.state().euler_rad();
+    let c = pignav_core::attitude::dcm_from_euler(r + d_roll, p + d_pitch, h);
     let mut snap = sd.freeze();
-    let c = r * sd.state().c_bn;
     snap.c_bn_rows = [0, 1, 2].map(|i| [c[(i, 0)], c[(i, 1)], c[(i, 2)]]);
-    snap.v_ned_mps = (r * sd.state().v_ned_mps).into();
     Strapdown::thaw(&snap)
 }
 
 #[test]
-fn the_first_quiet_increment_after_a_gap_levels_the_tilt() {
+fn the_first_quiet_increment_after_a_short_gap_levels_the_roll() {
     let (sd, mut g) = run_with_gap(StrapdownConfig::default(), 400, 1.0);
-    // 5° about north and 3° about east: degrees, as a 10 s coast leaves them.
-    let tilt = Vector3::new(5f64.to_radians(), 3f64.to_radians(), 0.0);
-    let mut sd = tilted(&sd, tilt);
-    let before = sd.state().euler_rad().2;
+    // 8° of roll and 2° of pitch off, as a 10 s coast through a bend leaves them.
+    let mut sd = tilted(&sd, 8f64.to_radians(), 2f64.to_radians());
     // A weld jolt (|f| 2 m/s² above gravity's) is no level reference: skipped.
     let next = g.next(DT_S);
     let jolt = ImuIncrement {
@@ -194,30 +191,27 @@ fn the_first_quiet_increment_after_a_gap_levels_the_tilt() {
     };
     sd.step(&jolt);
     assert_eq!(sd.stats().relevelled_gaps, 0);
-    let inc = g.next(DT_S);
-    sd.step(&inc);
+    sd.step(&g.next(DT_S));
     assert_eq!(sd.stats().relevelled_gaps, 1);
     let truth = g.truth();
-    // Error-free increments: the levelled tilt is exact to the model's rounding.
-    let ea = attitude_error_rad(&sd.state().c_bn, &truth.c_bn);
+    let (r, p, h) = sd.state().euler_rad();
+    let (rt, pt, ht) = truth.euler_rad();
+    // Roll from gravity, exact to the model's rounding (error-free increments; the 2°
+    // pitch error moves gravity's (y, z) parts by cos 2° only, not their angle).
     assert!(
-        ea < 1e-6,
-        "attitude error after levelling {ea} rad (tilt was 0.1 rad)"
+        pignav_core::attitude::wrap_pi(r - rt).abs() < 1e-6,
+        "roll {r} vs {rt}"
     );
-    // Heading kept: the levelling turns about a horizontal axis (Euler heading moves by
-    // the product of the two tilts, 5° · 3° ≈ 1.4e-3 rad, nothing more).
-    let (_, _, heading) = sd.state().euler_rad();
-    assert!((heading - before).abs() < 2e-3, "{heading} {before}");
-    // The velocity turned back with the axis: only the jolt's 5 mm/s remain.
-    let dv = (sd.state().v_ned_mps - truth.v_ned_mps).norm();
-    assert!(dv < 6e-3, "{dv}");
+    // Pitch and heading stay the coast's: the filter sorts a bend from a speed change.
+    assert!((p - pt - 2f64.to_radians()).abs() < 1e-4, "pitch {p} vs {pt}");
+    assert!((h - ht).abs() < 1e-4, "heading {h} vs {ht}");
 }
 
 #[test]
 fn no_levelling_outside_the_window_after_a_gap() {
-    // 0.1 s of jolts after the gap: the window closes and the coasted tilt stays.
+    // 0.1 s of jolts after the gap: the window closes and the coasted roll stays.
     let (sd, mut g) = run_with_gap(StrapdownConfig::default(), 400, 1.0);
-    let mut sd = tilted(&sd, Vector3::new(0.05, 0.0, 0.0));
+    let mut sd = tilted(&sd, 0.05, 0.0);
     for _ in 0..41 {
         let inc = g.next(DT_S);
         sd.step(&ImuIncrement {
@@ -228,4 +222,34 @@ fn no_levelling_outside_the_window_after_a_gap() {
     sd.step(&g.next(DT_S));
     assert_eq!(sd.stats().relevelled_gaps, 0);
     assert_eq!(sd.stats().coasted_gaps, 1);
+}
+
+#[test]
+fn after_a_long_gap_the_pitch_is_levelled_too_and_the_velocity_turns_with_it() {
+    let (sd, mut g) = run_with_gap(StrapdownConfig::default(), 400, 3.0);
+    // The coast held the axis through a 2° bend: attitude and velocity both 2° off in pitch.
+    let (r, p, h) = sd.state().euler_rad();
+    let c = pignav_core::attitude::dcm_from_euler(r + 0.1, p + 2f64.to_radians(), h);
+    let turn = c * sd.state().c_bn.transpose();
+    let mut snap = sd.freeze();
+    snap.c_bn_rows = [0, 1, 2].map(|i| [c[(i, 0)], c[(i, 1)], c[(i, 2)]]);
+    snap.v_ned_mps = (turn * sd.state().v_ned_mps).into();
+    let mut sd = Strapdown::thaw(&snap);
+    sd.step(&g.next(DT_S));
+    assert_eq!(sd.stats().relevelled_gaps, 1);
+    let truth = g.truth();
+    let (r, p, h) = sd.state().euler_rad();
+    let (rt, pt, ht) = truth.euler_rad();
+    // Gravity's direction in the body, hence roll and pitch, exact to rounding; the
+    // smallest rotation doing it leaves a heading error of the order of the product of
+    // the two tilts (0.1 · 0.035 rad).
+    assert!(
+        pignav_core::attitude::wrap_pi(r - rt).abs() < 1e-6,
+        "roll {r} vs {rt}"
+    );
+    assert!((p - pt).abs() < 1e-6, "pitch {p} vs {pt}");
+    assert!((h - ht).abs() < 0.1 * 0.035, "heading {h} vs {ht}");
+    // The velocity turned back with the axis: 2° of 2 m/s was 0.07 m/s.
+    let dv = (sd.state().v_ned_mps - truth.v_ned_mps).norm();
+    assert!(dv < 0.01, "velocity error {dv} m/s");
 }
