@@ -881,17 +881,18 @@ impl Ekf {
         h
     }
 
-    /// Levelling after an IMU gap: for `imu_gap_level_s` after it, the mean horizontal
-    /// acceleration of the PIG over each epoch is taken as zero ± `imu_gap_accel_std_mps2`.
-    /// The coast leaves the tilt degrees off (the roll rate changed, the pipe bent), and a
+    /// Levelling after an IMU gap: for `imu_gap_level_s` after it, the PIG's mean
+    /// horizontal acceleration over each epoch is taken as zero ± `imu_gap_accel_std_mps2`
+    /// (a speed change along the axis pulls the pitch by a/g, which the odometer then
+    /// corrects). The coast leaves the tilt uncertain by its roll and turn σ, and a
     /// tilt ψ shows at once as a horizontal INS acceleration ψ × f (the accelerometer
-    /// levelling of the launcher, while moving): the NHC and the odometer see it only as
-    /// the velocity error it integrates to, compared as interval means with the velocity at
-    /// the interval's end, which under-reads a fast-growing error by half and left the
-    /// tilt estimate halfway with a collapsed covariance. With the nominal
-    /// â = f̂ⁿ + g − (2ω_ie + ω_en) × v and f̂ⁿ = (I + [ψ×]) fⁿ + C b_a (Groves eq. 14.65):
-    /// â − a = −[f̂ⁿ×] ψ + C b_a, measured against a = 0 (north and east rows: the down row
-    /// holds no tilt). No-op outside the window; a jolt the gate refuses is counted.
+    /// levelling of the launcher, while moving); the NHC sees it only as the velocity error
+    /// it integrates to, compared as an epoch mean with the velocity at the epoch's end,
+    /// which under-reads a fast-growing error by half and left the tilt estimate halfway
+    /// with a collapsed covariance. With the nominal â = f̂ⁿ + g − (2ω_ie + ω_en) × v and
+    /// f̂ⁿ = (I + [ψ×]) fⁿ + C b_a (Groves eq. 14.65): â − a = −[fⁿ×] ψ + C b_a, measured
+    /// against a = 0 (north and east rows: the down row holds no tilt), with fⁿ that of
+    /// unaccelerated motion. No-op outside the window; a jolt the gate refuses is counted.
     pub fn update_level(&mut self, nav: &NavState) -> UpdateReport {
         self.note_update_time();
         let mut rep = UpdateReport::none();
@@ -912,15 +913,28 @@ impl Ekf {
         let f = Vector3::from(l.f_ned_dt) / l.dt_s;
         let w_ie = earth::earth_rate_ned(nav.lat_rad);
         let w_en = earth::transport_rate_ned(nav.lat_rad, nav.h_m, &nav.v_ned_mps);
-        let a = f + earth::gravity_ned(nav.lat_rad, nav.h_m) - (w_ie * 2.0 + w_en).cross(&nav.v_ned_mps);
-        let fx = skew(&f);
+        // The specific force of unaccelerated motion: the hypothesis measured against.
+        let f0 = (w_ie * 2.0 + w_en).cross(&nav.v_ned_mps) - earth::gravity_ned(nav.lat_rad, nav.h_m);
+        let a = f - f0;
+        // Linearised at f0, not at the measured f: its horizontal part is mostly the tilt
+        // error itself, and [f×] at it coupled the heading in (ψ_D f_E in the north row),
+        // which then "observed" the heading from the coast's pitch error.
+        let fx = skew(&f0);
         let r = self.cfg.imu_gap_accel_std_mps2.powi(2);
-        let rows: Vec<MeasRow> = (0..2)
-            .map(|i| {
+        let u = nav.c_bn.column(0);
+        let horizontal = u.x.hypot(u.y);
+        let dirs = if horizontal > 0.1 {
+            vec![Vector3::new(-u.y, u.x, 0.0) / horizontal]
+        } else {
+            vec![Vector3::x(), Vector3::y()]
+        };
+        let rows: Vec<MeasRow> = dirs
+            .iter()
+            .map(|n| {
                 let mut h = Row::zeros();
-                fill3(&mut h, ATT, &fx.row(i).into_owned());
-                fill3(&mut h, BA, &(-nav.c_bn.row(i).into_owned()));
-                MeasRow { h, y: -a[i], r }
+                fill3(&mut h, ATT, &(n.transpose() * fx));
+                fill3(&mut h, BA, &(-(n.transpose() * nav.c_bn)));
+                MeasRow { h, y: -n.dot(&a), r }
             })
             .collect();
         self.count(&mut rep, &rows, |s| &mut s.level);

@@ -873,7 +873,8 @@ fn after_a_gap_the_tilt_is_levelled_from_the_accelerometer() {
     assert!(gap_step(&mut ekf, &mut nav, 10.0));
     let c = ekf.feedback();
     ekf.close_epoch(&nav.corrected(&c));
-    // The coast left 2° of tilt about north and −1.5° about east; the PIG moves steadily.
+    // The coast left 2° of tilt about north (the axis: a roll error) and −1.5° about east
+    // (a pitch error); the PIG moves steadily.
     let psi = Vector3::new(2f64.to_radians(), -1.5f64.to_radians(), 0.0);
     nav.c_bn = pignav_core::attitude::dcm_from_rotation_vector(&psi) * truth.c_bn;
     let g = earth::gravity_ned(nav.lat_rad, nav.h_m);
@@ -892,17 +893,24 @@ fn after_a_gap_the_tilt_is_levelled_from_the_accelerometer() {
         due = ekf.predict(&nav, &inc);
     }
     let rep = ekf.update_level(&nav);
-    assert_eq!((rep.rows_used, ekf.stats().level.accepted), (2, 1));
+    assert_eq!((rep.rows_used, ekf.stats().level.accepted), (1, 1));
     let x = ekf.error_state();
-    // σ 10–20° against a measurement good to 0.2 m/s² / g = 1.2°: x̂ takes nearly all.
-    for i in 0..2 {
-        assert!(
-            (x[ATT + i] - psi[i]).abs() < 0.02 * psi[i].abs(),
-            "{i}: {} vs {}",
-            x[ATT + i],
-            psi[i]
-        );
-    }
+    // About the axis (north) the tilt is the roll's, 20° σ against a measurement good to
+    // 0.2 m/s² / g = 1.2°: x̂ takes nearly all of it.
+    assert!(
+        (x[ATT] - psi[0]).abs() < 0.02 * psi[0].abs(),
+        "{} vs {}",
+        x[ATT],
+        psi[0]
+    );
+    // Across it (east) the tilt looks like the PIG's acceleration along its axis: left to
+    // the odometer, not guessed from the accelerometer.
+    assert!(
+        x[ATT + 1].abs() < 0.01 * psi[1].abs(),
+        "{} vs {}",
+        x[ATT + 1],
+        psi[1]
+    );
     // The NHC waits for the window to close (the odometer fixes the speed first).
     assert_eq!(ekf.update_nhc(&nav).rows_used, 0);
 }
