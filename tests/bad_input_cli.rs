@@ -114,11 +114,13 @@ fn edit_toml(run: &Path, from: &str, to: &str) -> usize {
 }
 
 /// Recovery counters of the stages (the loss counters are checked by the engine tests).
-const RECOVERIES: [(&str, &str); 7] = [
+const RECOVERIES: [(&str, &str); 9] = [
     ("ingest", "imu_gaps"),
     ("ingest", "imu_saturated"),
     ("mechanization", "increments_rejected_implausible"),
     ("mechanization", "increments_rejected_non_finite"),
+    ("mechanization", "imu_gaps_coasted"),
+    ("filter", "imu_gaps_inflated"),
     ("filter", "position_updates_rejected"),
     ("filter", "odometer_updates_rejected"),
     ("filter", "slip_exclusions"),
@@ -314,12 +316,22 @@ fn dropped_imu_samples_are_bridged_logged_and_counted() {
         write(r, "imu.csv", &l);
     });
     let counts = c.succeeds();
-    assert_recoveries(&counts, &[("ingest", "imu_gaps", 1)]);
+    // 41 intervals: beyond the 10 of `imu_gap_periods`, so coasted and inflated.
+    assert_recoveries(
+        &counts,
+        &[
+            ("ingest", "imu_gaps", 1),
+            ("mechanization", "imu_gaps_coasted", 1),
+            ("filter", "imu_gaps_inflated", 1),
+        ],
+    );
     c.logs(&format!(
         "{}:5001: field 't': gap of 0.102500 s (40 samples missing)",
         c.p("imu.csv")
     ));
     c.logs("stage ingest: recovered from bad input: imu_gaps = 1");
+    c.logs("IMU gap of 0.102500 s after t=");
+    c.logs("coasted (constant velocity, rolling on, axis held; 41 nominal intervals)");
 }
 
 // Saturated samples are skipped by ingest (logged, and counted as `imu_saturated`) and the
@@ -333,7 +345,15 @@ fn saturated_gyro_samples_are_skipped_by_ingest_and_logged() {
             set_field(r, "imu.csv", line, 3, "500");
         }
     });
-    assert_recoveries(&c.succeeds(), &[("ingest", "imu_saturated", 10)]);
+    // Ten in a row leave an 11-interval increment: an IMU gap, coasted.
+    assert_recoveries(
+        &c.succeeds(),
+        &[
+            ("ingest", "imu_saturated", 10),
+            ("mechanization", "imu_gaps_coasted", 1),
+            ("filter", "imu_gaps_inflated", 1),
+        ],
+    );
     for line in [5001, 5010] {
         c.logs(&format!(
             "{}:{line}: field 'gz': saturated sample: |ω| = 500.0 rad/s > 100 rad/s, skipped",
