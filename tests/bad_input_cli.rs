@@ -331,7 +331,7 @@ fn dropped_imu_samples_are_bridged_logged_and_counted() {
     ));
     c.logs("stage ingest: recovered from bad input: imu_gaps = 1");
     c.logs("IMU gap of 0.102500 s after t=");
-    c.logs("coasted (constant velocity, rolling on, axis held; 41 nominal intervals)");
+    c.logs("coasted (speed held, roll and turn extrapolated; 41 nominal intervals)");
 }
 
 // Saturated samples are skipped by ingest (logged, and counted as `imu_saturated`) and the

@@ -117,8 +117,8 @@ impl StageLogic for MechanizationStage {
                     }
                     if sd.stats().coasted_gaps > coasted {
                         tracing::warn!(
-                            "IMU gap of {:.6} s after t={} coasted (constant velocity, rolling on, \
-                             axis held; {:.0} nominal intervals)",
+                            "IMU gap of {:.6} s after t={} coasted (speed held, roll and turn \
+                             extrapolated; {:.0} nominal intervals)",
                             inc.dt_s,
                             inc.t_s - inc.dt_s,
                             inc.dt_s / sd.nominal_dt_s().unwrap_or(inc.dt_s)

@@ -18,7 +18,10 @@ mod strapdown;
 
 pub use alignment::{AlignError, StaticAlignment, ALIGN_GRAVITY_TOLERANCE, ALIGN_MAX_RATE_RAD_S};
 pub use gap::GapDetector;
-pub use strapdown::{IncrementSnapshot, StepStats, Strapdown, StrapdownConfig, StrapdownSnapshot};
+pub use strapdown::{
+    IncrementSnapshot, StepStats, Strapdown, StrapdownConfig, StrapdownSnapshot, RELEVEL_PITCH_MIN_GAP_S,
+    RELEVEL_TOLERANCE_MPS2, RELEVEL_WINDOW_S, TURN_DECAY_S,
+};
 
 use nalgebra::{Matrix3, Vector3};
 use pignav_core::attitude::{dcm_from_euler, dcm_from_rotation_vector, rotation_vector_from_dcm, wrap_pi};

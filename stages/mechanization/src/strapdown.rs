@@ -26,10 +26,10 @@
 //! intervals) are not integrated: the increment is not an integral of the motion over the
 //! gap (ingest builds it from the samples on either side), and integrating it let
 //! gravity act for the whole gap against one sample's specific force (98 m/s down after
-//! 10 s). The state coasts instead on the most plausible motion of a PIG: velocity
-//! constant in the local-level frame, the PIG rolling on about its axis at the roll rate
-//! of the last real increment while the axis keeps its direction (pitch and heading
-//! held), position from that velocity. Counted in [`StepStats::coasted_gaps`]; the filter
+//! 10 s). The state coasts instead on the most plausible motion of a PIG: the speed
+//! held, the PIG rolling on about its axis at the roll rate of the last real increment,
+//! the axis turning on at that increment's turn rate decaying over [`TURN_DECAY_S`] (a
+//! bend ends), the velocity turning with the axis, position from that velocity. Counted in [`StepStats::coasted_gaps`]; the filter
 //! inflates its covariance for the motion that could have happened instead. The roll rate
 //! drifts with the PIG's speed and the pipe may bend unseen, so the coast ends with
 //! degrees of tilt (8° of roll, 2.3° of pitch after 10 s on pipeline-short); the first
@@ -55,6 +55,13 @@ use serde::{Deserialize, Serialize};
 /// levelled roll by at most a/g ≈ 3°; a weld jolt or a tight bend's centripetal
 /// acceleration is refused and the next increment tried.
 pub const RELEVEL_TOLERANCE_MPS2: f64 = 0.5;
+
+/// Time constant (s) of the turn rate across the axis in a coast: the turn measured just
+/// before the gap goes on, decaying, for about this long. A PIG's bends last about a
+/// second (a 3D factory bend at 2 m/s: 0.4–1.2 s; the corridor robot's 90° corners 2 s),
+/// so a 0.2 s hole in a corner is bridged to 90 % of its turn instead of none, and a
+/// 10 s hole adds at most one second's worth of it.
+pub const TURN_DECAY_S: f64 = 1.0;
 
 /// Gaps at least this long (s) level the pitch too. A speed change under way tilts a
 /// levelled pitch by a/g (1.7° at 0.3 m/s², the 0.1 s gap of tests/bad_input_cli.rs: 105
@@ -391,8 +398,16 @@ impl Strapdown {
         let earth = LocalEarth::new(s.lat_rad, s.h_m);
         let w_ie = earth.earth_rate_ned();
         let w_en = earth.transport_rate_ned(&s.v_ned_mps);
-        // Unaccelerated specific force, Groves eq. 5.54 with v̇ = 0.
-        let f0 = -earth.gravity_ned() + (w_ie * 2.0 + w_en).cross(&s.v_ned_mps);
+        // The specific force of motion along the axis at constant speed, Groves eq. 5.54
+        // with v̇ the centripetal ω_nb × v of the turn this increment measures (a corner
+        // taken at 1 m/s on a 1.3 m radius pulls 0.75 m/s² sideways: taken for gravity it
+        // tilted the roll by 4°, and the velocity stopped turning).
+        let w_nb_b = comp.rate_rad_s() - s.c_bn.tr_mul(&(w_ie + w_en));
+        // Along the axis only: the coast's velocity may be off the (levelled) axis, and the
+        // roll rate times that offset is no acceleration of the PIG.
+        let v_axis = Vector3::new(s.c_bn.tr_mul(&s.v_ned_mps).x, 0.0, 0.0);
+        let a_turn = s.c_bn * w_nb_b.cross(&v_axis);
+        let f0 = a_turn - earth.gravity_ned() + (w_ie * 2.0 + w_en).cross(&s.v_ned_mps);
         // Mean specific force resolved at the increment's start attitude, with the body's
         // rotation over the increment compensated (Groves §5.5; without it a 15 °/s roll
         // tilts the levelling by half an increment's roll, 3e-4 rad at 400 Hz).
@@ -434,29 +449,42 @@ impl Strapdown {
     /// increment is the one the coasted motion implies, so the filter linearises about it.
     fn coast(&mut self, t_s: f64, dt_s: f64) {
         let s = self.state;
-        let v = s.v_ned_mps;
-        // Velocity is constant, so the geodetic rates are too: midpoint latitude and height.
+        // Midpoint latitude and height from the last step's rates (the speed is held).
         let half = 0.5 * dt_s;
         let lat_mid = s.lat_rad + half * self.geodetic_rate_prev.x;
         let h_mid = s.h_m + half * self.geodetic_rate_prev.z;
         let earth = LocalEarth::new(lat_mid, h_mid);
         let w_ie = earth.earth_rate_ned();
-        let w_in = w_ie + earth.transport_rate_ned(&v);
-        // Roll rate relative to the local-level frame: ω_nb^b = ω_ib^b − C_n^b ω_in^n
-        // (Groves eq. 5.35), its along-axis part from the last real increment.
-        let roll_rate = self
+        let w_in = w_ie + earth.transport_rate_ned(&s.v_ned_mps);
+        // Body rate relative to the local-level frame from the last real increment:
+        // ω_nb^b = ω_ib^b − C_n^b ω_in^n (Groves eq. 5.35).
+        let w_nb = self
             .last
-            .map_or(0.0, |p| (p.rate_rad_s() - s.c_bn.tr_mul(&w_in)).x);
-        // Axis direction held in the local-level frame, rolled about body x: C_b^n R_x(φ̇ T).
-        let mut c_bn = s.c_bn * dcm_from_rotation_vector(&Vector3::new(roll_rate * dt_s, 0.0, 0.0));
+            .map_or(Vector3::zeros(), |p| p.rate_rad_s() - s.c_bn.tr_mul(&w_in));
+        // The roll goes on at its rate; the turn across the axis decays with
+        // TURN_DECAY_S (∫ e^{−t/τ} dt over the gap): a bend goes on for a short gap and
+        // ends within a long one.
+        let turn_s = TURN_DECAY_S * (1.0 - (-dt_s / TURN_DECAY_S).exp());
+        let phi = Vector3::new(w_nb.x * dt_s, w_nb.y * turn_s, w_nb.z * turn_s);
+        let mut c_bn = s.c_bn * dcm_from_rotation_vector(&phi);
         self.steps_since_orthonormalize += 1;
         let n = self.config.orthonormalize_every_n;
         if n > 0 && self.steps_since_orthonormalize >= n {
             c_bn = orthonormalize(&c_bn);
             self.steps_since_orthonormalize = 0;
         }
-        // Position from the constant velocity, Groves eq. 5.56 at the midpoint.
-        let rates = earth.geodetic_rates(&v);
+        // The velocity turns with the axis (a PIG moves along it): the smallest rotation
+        // taking the old axis onto the new one. Position from the mean of the two
+        // velocities, Groves eq. 5.56 at the midpoint.
+        let (u0, u1) = (s.c_bn.column(0).into_owned(), c_bn.column(0).into_owned());
+        let axis = u0.cross(&u1);
+        let sin = axis.norm();
+        let v = if sin > 0.0 {
+            dcm_from_rotation_vector(&(axis * (sin.atan2(u0.dot(&u1)) / sin))) * s.v_ned_mps
+        } else {
+            s.v_ned_mps
+        };
+        let rates = earth.geodetic_rates(&((s.v_ned_mps + v) * 0.5));
         let mut lon = s.lon_rad + rates.y * dt_s;
         if lon.abs() > std::f64::consts::PI {
             lon = wrap_pi(lon);
@@ -470,9 +498,10 @@ impl Strapdown {
             c_bn,
         };
         // What an IMU would have measured on the coasted motion, resolved at the end
-        // attitude: ω_ib^b = φ̇ x̂ + C_n^b ω_in^n; f^b = C_n^b (−g + (2ω_ie + ω_en) × v), the
-        // specific force that holds v constant (Groves eq. 5.54 with v̇ = 0).
-        let w_ib_b = Vector3::new(roll_rate, 0.0, 0.0) + c_bn.tr_mul(&w_in);
+        // attitude: ω_ib^b = φ / T + C_n^b ω_in^n; f^b = C_n^b (−g + (2ω_ie + ω_en) × v),
+        // the specific force of unaccelerated motion (Groves eq. 5.54 with v̇ = 0). The
+        // filter reads the extrapolated turn back from it.
+        let w_ib_b = phi / dt_s + c_bn.tr_mul(&w_in);
         let f_b = c_bn.tr_mul(&(-earth.gravity_ned() + (w_ie + w_in).cross(&v)));
         self.last = Some(ImuIncrement {
             t_s,

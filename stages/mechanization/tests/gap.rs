@@ -253,3 +253,45 @@ fn after_a_long_gap_the_pitch_is_levelled_too_and_the_velocity_turns_with_it() {
     let dv = (sd.state().v_ned_mps - truth.v_ned_mps).norm();
     assert!(dv < 0.01, "velocity error {dv} m/s");
 }
+
+#[test]
+fn a_turn_goes_on_decaying_through_a_gap_and_the_velocity_turns_with_the_axis() {
+    // A level turn at 0.5 rad/s and 2 m/s; 0.2 s of samples missing.
+    let m = Turn {
+        speed_mps: 2.0,
+        heading0_rad: 0.0,
+        heading_rate_rad_s: 0.5,
+        roll_rate_rad_s: 0.0,
+        ramp_s: 0.0,
+    };
+    let mut g = Generator::new(m, 45f64.to_radians(), 0.5, 80.0);
+    let mut sd = Strapdown::new(g.truth(), StrapdownConfig::default());
+    for _ in 0..400 {
+        sd.step(&g.next(DT_S));
+    }
+    let (t_before, h_before) = (sd.state().t_s, sd.state().euler_rad().2);
+    let mut last = g.next(DT_S);
+    for _ in 1..80 {
+        last = g.next(DT_S);
+    }
+    let gap_s = last.t_s - t_before;
+    sd.step(&ImuIncrement { dt_s: gap_s, ..last });
+    assert_eq!(sd.stats().coasted_gaps, 1);
+    // Turned by ω τ (1 − e^{−T/τ}) (τ = TURN_DECAY_S = 1 s): 0.0906 of the true 0.1 rad.
+    let tau = pignav_mechanization::TURN_DECAY_S;
+    let want = 0.5 * tau * (1.0 - (-gap_s / tau).exp());
+    let (_, _, h) = sd.state().euler_rad();
+    assert!(
+        ((h - h_before) - want).abs() < 1e-4,
+        "turned {} want {want}",
+        h - h_before
+    );
+    // The velocity along the new axis: no sideslip for the NHC to refuse.
+    let v = sd.state().v_ned_mps;
+    let v_heading = v.y.atan2(v.x);
+    assert!(
+        (v_heading - h).abs() < 1e-6,
+        "velocity heading {v_heading} vs {h}"
+    );
+    assert!((v.norm() - 2.0).abs() < 1e-6);
+}
