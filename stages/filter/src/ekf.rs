@@ -294,8 +294,10 @@ const MAX_GAP_SUBSTEPS: usize = 4000;
 /// δv = [v×] δθ − u δs, over a sub-step dt of a gap of length T (white densities σ² T, so
 /// the variances added over the gap are (σ T)²):
 /// Q_vv = σ_s² uuᵀ + [v×] Q_θ [v×]ᵀ, Q_vψ = −[v×] Q_θ, Q_ψψ = Q_θ + σ_φ² uuᵀ, with
-/// Q_θ = σ_θ² (I − uuᵀ). The turn moves attitude and velocity together, so it is
-/// invisible to the non-holonomic constraint, as a PIG following its pipe is.
+/// Q_θ = σ_θ² (I − uuᵀ), σ_θ² T² = (σ_turn T)² + (α/2)²: the turn rate's 1σ over the gap
+/// plus half the turn α the coast extrapolated (did the bend go on, or end at once?). The
+/// turn moves attitude and velocity together, so it is invisible to the non-holonomic
+/// constraint, as a PIG following its pipe is.
 #[derive(Debug, Clone, Copy)]
 struct GapNoise {
     vv: Matrix3<f64>,
@@ -304,11 +306,13 @@ struct GapNoise {
 }
 
 impl GapNoise {
-    fn new(cfg: &FilterConfig, nav: &NavState, gap_s: f64, dt_s: f64) -> Self {
+    fn new(cfg: &FilterConfig, nav: &NavState, gap_s: f64, dt_s: f64, turn_rad: f64) -> Self {
         let u = nav.c_bn.column(0).into_owned();
         let uu = u * u.transpose();
         let k = gap_s * dt_s;
-        let q_theta = (Matrix3::identity() - uu) * (cfg.imu_gap_turn_rate_std_deg_s.to_radians().powi(2) * k);
+        let turn_var =
+            (cfg.imu_gap_turn_rate_std_deg_s.to_radians() * gap_s).powi(2) + (0.5 * turn_rad).powi(2);
+        let q_theta = (Matrix3::identity() - uu) * (turn_var / (gap_s * gap_s) * k);
         let vx = skew(&nav.v_ned_mps);
         Self {
             vv: uu * (cfg.imu_gap_accel_std_mps2.powi(2) * k) + vx * q_theta * vx.transpose(),
@@ -668,7 +672,12 @@ impl Ekf {
             c_bn: nav.c_bn,
         };
         let f = coast_matrix(&lin, &self.bias);
-        let noise = GapNoise::new(&self.cfg, nav, gap_s, dt);
+        // The turn the coast extrapolated across the axis: its increment less the
+        // navigation frame's rotation, ω_nb^b T = Δθ − C_n^b ω_in^n T (Groves eq. 5.35).
+        let w_in = earth::earth_rate_ned(nav.lat_rad)
+            + earth::transport_rate_ned(nav.lat_rad, nav.h_m, &nav.v_ned_mps);
+        let nb = inc.dtheta_rad - nav.c_bn.tr_mul(&w_in) * gap_s;
+        let noise = GapNoise::new(&self.cfg, nav, gap_s, dt, nb.y.hypot(nb.z));
         for _ in 0..n {
             self.propagate_over(&f, dt, Some(&noise));
         }
@@ -676,8 +685,11 @@ impl Ekf {
         self.epoch_motion.add(&vb, inc);
         self.odo = OdoState::default();
         self.hold = None;
+        // No longer than the gap itself: after a short gap the speed is off by σ_a T, too
+        // little for its product with the tilt to matter to the NHC (0.04 m/s · 4° after
+        // 0.2 s against 0.005 m/s), and the NHC is what keeps a turn's velocity turning.
         self.level = Some(LevelWindow {
-            until_t_s: nav.t_s + self.cfg.imu_gap_level_s,
+            until_t_s: nav.t_s + self.cfg.imu_gap_level_s.min(gap_s),
             ..LevelWindow::default()
         });
         self.distance_m += nav.v_ned_mps.norm() * gap_s;
@@ -882,17 +894,18 @@ impl Ekf {
     }
 
     /// Levelling after an IMU gap: for `imu_gap_level_s` after it, the PIG's mean
-    /// horizontal acceleration over each epoch is taken as zero ± `imu_gap_accel_std_mps2`
-    /// (a speed change along the axis pulls the pitch by a/g, which the odometer then
-    /// corrects). The coast leaves the tilt uncertain by its roll and turn σ, and a
-    /// tilt ψ shows at once as a horizontal INS acceleration ψ × f (the accelerometer
+    /// horizontal acceleration across its axis over each epoch is taken as the turn's
+    /// centripetal one ± `imu_gap_accel_std_mps2` (along the axis the speed changes, which
+    /// the odometer measures). The coast leaves the tilt uncertain by its roll and turn σ,
+    /// and a tilt ψ shows at once as a horizontal INS acceleration ψ × f (the accelerometer
     /// levelling of the launcher, while moving); the NHC sees it only as the velocity error
     /// it integrates to, compared as an epoch mean with the velocity at the epoch's end,
     /// which under-reads a fast-growing error by half and left the tilt estimate halfway
     /// with a collapsed covariance. With the nominal â = f̂ⁿ + g − (2ω_ie + ω_en) × v and
-    /// f̂ⁿ = (I + [ψ×]) fⁿ + C b_a (Groves eq. 14.65): â − a = −[fⁿ×] ψ + C b_a, measured
-    /// against a = 0 (north and east rows: the down row holds no tilt), with fⁿ that of
-    /// unaccelerated motion. No-op outside the window; a jolt the gate refuses is counted.
+    /// f̂ⁿ = (I + [ψ×]) fⁿ + C b_a (Groves eq. 14.65): â − a = −[fⁿ×] ψ + C b_a, along the
+    /// horizontal normal to the axis (both horizontal axes when the axis is within 6° of
+    /// vertical), with fⁿ that of motion along the axis at constant speed. No-op outside
+    /// the window; a jolt the gate refuses is counted.
     pub fn update_level(&mut self, nav: &NavState) -> UpdateReport {
         self.note_update_time();
         let mut rep = UpdateReport::none();
@@ -913,8 +926,22 @@ impl Ekf {
         let f = Vector3::from(l.f_ned_dt) / l.dt_s;
         let w_ie = earth::earth_rate_ned(nav.lat_rad);
         let w_en = earth::transport_rate_ned(nav.lat_rad, nav.h_m, &nav.v_ned_mps);
-        // The specific force of unaccelerated motion: the hypothesis measured against.
-        let f0 = (w_ie * 2.0 + w_en).cross(&nav.v_ned_mps) - earth::gravity_ned(nav.lat_rad, nav.h_m);
+        // The specific force of motion along the axis at constant speed, the hypothesis
+        // measured against: gravity, Coriolis and the centripetal ω_nb × v of the turn the
+        // epoch's gyros measured (Groves eq. 5.54; a corner at 1 m/s pulls 0.75 m/s²
+        // sideways, which taken for a tilt put 12° into the pitch).
+        let m = self.epoch_motion;
+        let a_turn = if m.dt_s > 0.0 {
+            let w_nb = m.mean_rate() - nav.c_bn.tr_mul(&(w_ie + w_en));
+            // Along the axis only, as the PIG moves (roll rate × a lateral velocity error
+            // is no acceleration).
+            let v_axis = Vector3::new(m.mean_body_velocity().x, 0.0, 0.0);
+            nav.c_bn * w_nb.cross(&v_axis)
+        } else {
+            Vector3::zeros()
+        };
+        let f0 =
+            a_turn + (w_ie * 2.0 + w_en).cross(&nav.v_ned_mps) - earth::gravity_ned(nav.lat_rad, nav.h_m);
         let a = f - f0;
         // Linearised at f0, not at the measured f: its horizontal part is mostly the tilt
         // error itself, and [f×] at it coupled the heading in (ψ_D f_E in the north row),
