@@ -71,6 +71,19 @@ fn a_ten_second_imu_dropout_is_coasted_and_the_filter_stays_consistent() {
     assert!(s.filter.odometer.rejected <= 10, "{:?}", s.filter.odometer);
     assert!(s.filter.nhc.rejected <= 10, "{:?}", s.filter.nhc);
 
+    // What the smoother reads: P_{k|k} ≤ P_{k|k−1} at every epoch from the gap to AGM02
+    // (the gap's inflation is in P_{k|k−1}, as process noise), to rounding.
+    for rec in r.records.iter().filter(|x| (299.0..382.0).contains(&x.t_s)) {
+        let d = rec.p_pred - rec.p_post;
+        let min = d.symmetric_eigen().eigenvalues.min();
+        let scale = rec.p_pred.diagonal().max();
+        assert!(
+            min >= -1e-9 * scale,
+            "t {}: min eigenvalue {min:e} of P_pred − P_post",
+            rec.t_s
+        );
+    }
+
     // Before the gap nothing changed, bit for bit.
     let before = reference.rows.iter().take_while(|x| x.t < 299.9).count();
     assert!(before > 2900);
