@@ -1187,6 +1187,12 @@ impl Ekf {
         let Phase::Straight { segment } = phase else {
             return rep;
         };
+        // Nor right after an IMU gap: a hold started there would keep the coast's attitude
+        // before the levelling has settled it (with a hold restarted at the gap's end, a 10 s
+        // gap in a straight had 232 hold rows refused). It restarts once the window closes.
+        if self.level.is_some() {
+            return rep;
+        }
         let Some(hold) = self.hold.filter(|h| h.segment == segment) else {
             self.pending_segment = Some(segment);
             return rep;

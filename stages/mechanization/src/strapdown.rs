@@ -415,30 +415,32 @@ impl Strapdown {
         if (f_n.norm() - f0.norm()).abs() > RELEVEL_TOLERANCE_MPS2 {
             return;
         }
+        // Roll first: the angle about the body axis between the measured and the expected
+        // specific force's (y, z) parts, roll = atan2(−f_y, −f_z) (Groves eq. 5.101), which
+        // the PIG's acceleration along its axis (f_x) does not touch. C_b^n R_x(δφ): the
+        // body turned about its own axis.
+        let f_b = s.c_bn.tr_mul(&f_n);
+        let f0_b = s.c_bn.tr_mul(&f0);
+        let d_roll = wrap_pi((-f_b.y).atan2(-f_b.z) - (-f0_b.y).atan2(-f0_b.z));
+        let c_rolled = s.c_bn * dcm_from_rotation_vector(&Vector3::new(d_roll, 0.0, 0.0));
+        self.state.c_bn = c_rolled;
         if self.relevel_pitch {
-            // The rotation taking the measured direction onto the expected one: its axis is
-            // normal to both (near-vertical) vectors, so it tilts and keeps the heading. The
+            // Then what is left, the axis's tilt: the rotation taking the measured direction
+            // onto the expected one, about an axis normal to both (near-vertical) vectors,
+            // so the heading stays (done after the roll, the heading would otherwise take
+            // the product of the roll and pitch errors: degrees after a 10 s coast). The
             // velocity turns with it: a PIG moves along its axis, and the axis's tilt error
             // is the pipe's unseen bend, which turned the velocity as much (the coast held
             // both).
-            let (a, b) = (f_n.normalize(), f0.normalize());
+            let (a, b) = ((c_rolled * f_b).normalize(), f0.normalize());
             let axis = a.cross(&b);
             let sin = axis.norm();
             if sin > 0.0 {
                 let angle = sin.atan2(a.dot(&b));
                 let r = dcm_from_rotation_vector(&(axis * (angle / sin)));
-                self.state.c_bn = r * s.c_bn;
+                self.state.c_bn = r * c_rolled;
                 self.state.v_ned_mps = r * s.v_ned_mps;
             }
-        } else {
-            // Roll only: the angle about the body axis between the measured and the
-            // expected specific force's (y, z) parts, roll = atan2(−f_y, −f_z) (Groves
-            // eq. 5.101), which the PIG's acceleration along its axis (f_x) does not touch.
-            let f_b = s.c_bn.tr_mul(&f_n);
-            let f0_b = s.c_bn.tr_mul(&f0);
-            let d_roll = wrap_pi((-f_b.y).atan2(-f_b.z) - (-f0_b.y).atan2(-f0_b.z));
-            // C_b^n R_x(δφ): the body turned about its own axis.
-            self.state.c_bn = s.c_bn * dcm_from_rotation_vector(&Vector3::new(d_roll, 0.0, 0.0));
         }
         self.relevel_until_t_s = None;
         self.stats.relevelled_gaps += 1;
