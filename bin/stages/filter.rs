@@ -56,8 +56,12 @@ fn run_timing(run: &RunFolder) -> Result<RunTiming> {
 
 impl FilterStage {
     pub fn new(ctx: &StageContext) -> Result<Self> {
+        // One gap rule for both stages: the filter inflates exactly the steps the
+        // mechanization coasted.
+        let mut filter_config = ctx.config.filter.clone();
+        filter_config.imu_gap_periods = ctx.config.mechanization.imu_gap_periods;
         let filter = OnlineFilter::new(
-            ctx.config.filter.clone(),
+            filter_config,
             &ctx.run.config,
             run_timing(&ctx.run)?,
             ctx.delay_epochs,
@@ -196,7 +200,7 @@ impl StageLogic for FilterStage {
 
     /// Updates the χ² gate refused (position = AGMs, launcher and receiver fixes; the
     /// static ZUPT/ZARU in the launcher and at stalls; the non-holonomic constraint; the
-    /// junction holds).
+    /// junction holds), and IMU gaps propagated with the gap noise.
     fn counters(&self) -> Vec<(String, u64)> {
         let s = self.filter.ekf().map(|e| e.stats().clone()).unwrap_or_default();
         vec![
@@ -210,6 +214,7 @@ impl StageLogic for FilterStage {
             ("lockout_recoveries".into(), s.lockout_recoveries),
             ("slip_exclusions".into(), s.slip_exclusions.iter().sum()),
             ("references_unapplied".into(), self.references_unapplied),
+            ("imu_gaps_inflated".into(), s.imu_gaps),
         ]
     }
 }

@@ -22,16 +22,58 @@
 //! start does not meet the state's time is integrated (its own dt) and counted as a
 //! discontinuity; the coning/sculling history is dropped across it.
 //!
+//! IMU gaps ([`crate::GapDetector`]: an increment longer than `imu_gap_periods` nominal
+//! intervals) are not integrated: the increment is not an integral of the motion over the
+//! gap (ingest builds it from the samples on either side), and integrating it let
+//! gravity act for the whole gap against one sample's specific force (98 m/s down after
+//! 10 s). The state coasts instead on the most plausible motion of a PIG: the speed
+//! held, the PIG rolling on about its axis at the roll rate of the last real increment,
+//! the axis turning on at that increment's turn rate decaying over [`TURN_DECAY_S`] (a
+//! bend ends), the velocity turning with the axis, position from that velocity. Counted in [`StepStats::coasted_gaps`]; the filter
+//! inflates its covariance for the motion that could have happened instead. The roll rate
+//! drifts with the PIG's speed and the pipe may bend unseen, so the coast ends with
+//! degrees of tilt (8° of roll, 2.3° of pitch after 10 s on pipeline-short); the first
+//! quiet increment after the gap (|f| within [`RELEVEL_TOLERANCE_MPS2`] of gravity) sets
+//! the roll from its specific force, and after gaps of [`RELEVEL_PITCH_MIN_GAP_S`] or more
+//! the pitch too, turning the velocity with the axis ([`StepStats::relevelled_gaps`]). The filter's corrections arrive a feedback delay
+//! later, and over that delay a tilt of degrees integrates second-order velocity errors
+//! (½ψ²g: 0.1 m/s² at 8°) that its linear error model cannot carry.
+//!
 //! The first increment (and the first after a discontinuity) has no Δθ_{k−1}: its coning
 //! and sculling terms are zero, a one-time error of (1/12)|Δθ_{k−1} × Δθ_k| (≈ 4e-9 rad
 //! when starting mid-way in a 4 rad/s rolling turn at 400 Hz, nothing from the launcher).
 
-use crate::NavState;
+use crate::{GapDetector, NavState};
 use nalgebra::{Matrix3, Vector3};
 use pignav_core::attitude::{dcm_from_rotation_vector, orthonormalize, wrap_pi};
 use pignav_core::earth::LocalEarth;
 use pignav_core::imu::ImuIncrement;
 use serde::{Deserialize, Serialize};
+
+/// A post-gap increment levels the tilt when its specific force magnitude is within this
+/// of the unaccelerated one (m/s²): a cross-axis acceleration of 0.5 m/s² tilts the
+/// levelled roll by at most a/g ≈ 3°; a weld jolt or a tight bend's centripetal
+/// acceleration is refused and the next increment tried.
+pub const RELEVEL_TOLERANCE_MPS2: f64 = 0.5;
+
+/// Time constant (s) of the turn rate across the axis in a coast: the turn measured just
+/// before the gap goes on, decaying, for about this long. A PIG's bends last about a
+/// second (a 3D factory bend at 2 m/s: 0.4–1.2 s; the corridor robot's 90° corners 2 s),
+/// so a 0.2 s hole in a corner is bridged to 90 % of its turn instead of none, and a
+/// 10 s hole adds at most one second's worth of it.
+pub const TURN_DECAY_S: f64 = 1.0;
+
+/// Gaps at least this long (s) level the pitch too. A speed change under way tilts a
+/// levelled pitch by a/g (1.7° at 0.3 m/s², the 0.1 s gap of tests/bad_input_cli.rs: 105
+/// wheel rows gated out), while a coast holds the axis through whatever the pipe did: after
+/// 2 s of a field bend (~1 °/s) the held pitch is off by as much, after 10 s through
+/// pipeline-short's −4° bend by 2.3°. Shorter gaps level the roll only, which along-axis
+/// acceleration does not touch.
+pub const RELEVEL_PITCH_MIN_GAP_S: f64 = 2.0;
+
+/// Seconds after a gap during which increments are tried for levelling (then the coast's
+/// roll stays, for the filter to correct).
+pub const RELEVEL_WINDOW_S: f64 = 0.1;
 
 /// Settings of the mechanization (a `[mechanization]` table of pignav.toml).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -58,6 +100,10 @@ pub struct StrapdownConfig {
     /// Increments with a mean specific force above this (m/s²) are rejected as
     /// implausible (default 2000 m/s², ≈ 200 g, the range of shock-rated MEMS).
     pub max_specific_force_mps2: f64,
+    /// An increment longer than this many nominal intervals (the median of the stream's
+    /// first 16) is a gap and is coasted (default 10, [`crate::gap::DEFAULT_GAP_PERIODS`]).
+    /// `inf` turns coasting off (the increment is integrated as data).
+    pub imu_gap_periods: f64,
 }
 
 impl Default for StrapdownConfig {
@@ -70,6 +116,7 @@ impl Default for StrapdownConfig {
             time_tolerance_s: 1e-6,
             max_rate_rad_s: 100.0,
             max_specific_force_mps2: 2000.0,
+            imu_gap_periods: crate::gap::DEFAULT_GAP_PERIODS,
         }
     }
 }
@@ -92,6 +139,10 @@ pub struct StepStats {
     pub discontinuities: u64,
     /// Corrections ignored because a component was not finite.
     pub rejected_corrections: u64,
+    /// IMU gaps coasted across instead of integrated (not counted in `accepted`).
+    pub coasted_gaps: u64,
+    /// Coasted gaps whose tilt was levelled from the first quiet increment after them.
+    pub relevelled_gaps: u64,
 }
 
 impl StepStats {
@@ -125,6 +176,11 @@ pub struct Strapdown {
     accel_ned_prev_mps2: Vector3<f64>,
     steps_since_orthonormalize: u32,
     stats: StepStats,
+    gaps: GapDetector,
+    /// Until when after a coasted gap an increment may level the tilt.
+    relevel_until_t_s: Option<f64>,
+    /// The gap was long enough to level the pitch too ([`RELEVEL_PITCH_MIN_GAP_S`]).
+    relevel_pitch: bool,
 }
 
 impl Strapdown {
@@ -140,6 +196,9 @@ impl Strapdown {
             accel_ned_prev_mps2: Vector3::zeros(),
             steps_since_orthonormalize: 0,
             stats: StepStats::default(),
+            gaps: GapDetector::new(),
+            relevel_until_t_s: None,
+            relevel_pitch: false,
         }
     }
 
@@ -192,12 +251,20 @@ impl Strapdown {
             self.stats.discontinuities += 1;
             self.history_valid = false;
         }
+        if self.gaps.observe(inc.dt_s, self.config.imu_gap_periods) {
+            self.coast(inc.t_s, inc.dt_s);
+            self.stats.coasted_gaps += 1;
+            return &self.state;
+        }
         let comp = ImuIncrement {
             t_s: inc.t_s,
             dt_s: inc.dt_s,
             dtheta_rad: inc.dtheta_rad - self.gyro_bias_rad_s * inc.dt_s,
             dv_mps: inc.dv_mps - self.accel_bias_mps2 * inc.dt_s,
         };
+        if let Some(until) = self.relevel_until_t_s {
+            self.relevel(&comp, until);
+        }
         self.integrate(&comp);
         self.last = Some(comp);
         self.history_valid = true;
@@ -314,6 +381,144 @@ impl Strapdown {
         self.accel_ned_prev_mps2 = dv_n / dt;
     }
 
+    /// The nominal interval of the stream once fixed (see [`GapDetector`]).
+    pub fn nominal_dt_s(&self) -> Option<f64> {
+        self.gaps.nominal_dt_s()
+    }
+
+    /// After a coasted gap: levels the roll (and after a long gap the pitch) from this
+    /// increment's specific force when it is quiet (see [`RELEVEL_TOLERANCE_MPS2`]); the
+    /// window closes when it did, or at `until`.
+    fn relevel(&mut self, comp: &ImuIncrement, until: f64) {
+        if comp.t_s > until {
+            self.relevel_until_t_s = None;
+            return;
+        }
+        let s = self.state;
+        let earth = LocalEarth::new(s.lat_rad, s.h_m);
+        let w_ie = earth.earth_rate_ned();
+        let w_en = earth.transport_rate_ned(&s.v_ned_mps);
+        // The specific force of motion along the axis at constant speed, Groves eq. 5.54
+        // with v̇ the centripetal ω_nb × v of the turn this increment measures (a corner
+        // taken at 1 m/s on a 1.3 m radius pulls 0.75 m/s² sideways: taken for gravity it
+        // tilted the roll by 4°, and the velocity stopped turning).
+        let w_nb_b = comp.rate_rad_s() - s.c_bn.tr_mul(&(w_ie + w_en));
+        // Along the axis only: the coast's velocity may be off the (levelled) axis, and the
+        // roll rate times that offset is no acceleration of the PIG.
+        let v_axis = Vector3::new(s.c_bn.tr_mul(&s.v_ned_mps).x, 0.0, 0.0);
+        let a_turn = s.c_bn * w_nb_b.cross(&v_axis);
+        let f0 = a_turn - earth.gravity_ned() + (w_ie * 2.0 + w_en).cross(&s.v_ned_mps);
+        // Mean specific force resolved at the increment's start attitude, with the body's
+        // rotation over the increment compensated (Groves §5.5; without it a 15 °/s roll
+        // tilts the levelling by half an increment's roll, 3e-4 rad at 400 Hz).
+        let f_n = s.c_bn * (comp.dv_mps + rotation_compensation(&comp.dtheta_rad, &comp.dv_mps)) / comp.dt_s;
+        if (f_n.norm() - f0.norm()).abs() > RELEVEL_TOLERANCE_MPS2 {
+            return;
+        }
+        // Roll first: the angle about the body axis between the measured and the expected
+        // specific force's (y, z) parts, roll = atan2(−f_y, −f_z) (Groves eq. 5.101), which
+        // the PIG's acceleration along its axis (f_x) does not touch. C_b^n R_x(δφ): the
+        // body turned about its own axis.
+        let f_b = s.c_bn.tr_mul(&f_n);
+        let f0_b = s.c_bn.tr_mul(&f0);
+        let d_roll = wrap_pi((-f_b.y).atan2(-f_b.z) - (-f0_b.y).atan2(-f0_b.z));
+        let c_rolled = s.c_bn * dcm_from_rotation_vector(&Vector3::new(d_roll, 0.0, 0.0));
+        self.state.c_bn = c_rolled;
+        if self.relevel_pitch {
+            // Then what is left, the axis's tilt: the rotation taking the measured direction
+            // onto the expected one, about an axis normal to both (near-vertical) vectors,
+            // so the heading stays (done after the roll, the heading would otherwise take
+            // the product of the roll and pitch errors: degrees after a 10 s coast). The
+            // velocity turns with it: a PIG moves along its axis, and the axis's tilt error
+            // is the pipe's unseen bend, which turned the velocity as much (the coast held
+            // both).
+            let (a, b) = ((c_rolled * f_b).normalize(), f0.normalize());
+            let axis = a.cross(&b);
+            let sin = axis.norm();
+            if sin > 0.0 {
+                let angle = sin.atan2(a.dot(&b));
+                let r = dcm_from_rotation_vector(&(axis * (angle / sin)));
+                self.state.c_bn = r * c_rolled;
+                self.state.v_ned_mps = r * s.v_ned_mps;
+            }
+        }
+        self.relevel_until_t_s = None;
+        self.stats.relevelled_gaps += 1;
+    }
+
+    /// Coasts across an IMU gap ending at `t_s`, `dt_s` long (see the module notes). The
+    /// increment's own Δθ and Δv are not used; what is recorded as the last compensated
+    /// increment is the one the coasted motion implies, so the filter linearises about it.
+    fn coast(&mut self, t_s: f64, dt_s: f64) {
+        let s = self.state;
+        // Midpoint latitude and height from the last step's rates (the speed is held).
+        let half = 0.5 * dt_s;
+        let lat_mid = s.lat_rad + half * self.geodetic_rate_prev.x;
+        let h_mid = s.h_m + half * self.geodetic_rate_prev.z;
+        let earth = LocalEarth::new(lat_mid, h_mid);
+        let w_ie = earth.earth_rate_ned();
+        let w_in = w_ie + earth.transport_rate_ned(&s.v_ned_mps);
+        // Body rate relative to the local-level frame from the last real increment:
+        // ω_nb^b = ω_ib^b − C_n^b ω_in^n (Groves eq. 5.35).
+        let w_nb = self
+            .last
+            .map_or(Vector3::zeros(), |p| p.rate_rad_s() - s.c_bn.tr_mul(&w_in));
+        // The roll goes on at its rate; the turn across the axis decays with
+        // TURN_DECAY_S (∫ e^{−t/τ} dt over the gap): a bend goes on for a short gap and
+        // ends within a long one.
+        let turn_s = TURN_DECAY_S * (1.0 - (-dt_s / TURN_DECAY_S).exp());
+        let phi = Vector3::new(w_nb.x * dt_s, w_nb.y * turn_s, w_nb.z * turn_s);
+        let mut c_bn = s.c_bn * dcm_from_rotation_vector(&phi);
+        self.steps_since_orthonormalize += 1;
+        let n = self.config.orthonormalize_every_n;
+        if n > 0 && self.steps_since_orthonormalize >= n {
+            c_bn = orthonormalize(&c_bn);
+            self.steps_since_orthonormalize = 0;
+        }
+        // The velocity turns with the axis (a PIG moves along it): the smallest rotation
+        // taking the old axis onto the new one. Position from the mean of the two
+        // velocities, Groves eq. 5.56 at the midpoint.
+        let (u0, u1) = (s.c_bn.column(0).into_owned(), c_bn.column(0).into_owned());
+        let axis = u0.cross(&u1);
+        let sin = axis.norm();
+        let v = if sin > 0.0 {
+            dcm_from_rotation_vector(&(axis * (sin.atan2(u0.dot(&u1)) / sin))) * s.v_ned_mps
+        } else {
+            s.v_ned_mps
+        };
+        let rates = earth.geodetic_rates(&((s.v_ned_mps + v) * 0.5));
+        let mut lon = s.lon_rad + rates.y * dt_s;
+        if lon.abs() > std::f64::consts::PI {
+            lon = wrap_pi(lon);
+        }
+        self.state = NavState {
+            t_s,
+            lat_rad: s.lat_rad + rates.x * dt_s,
+            lon_rad: lon,
+            h_m: s.h_m + rates.z * dt_s,
+            v_ned_mps: v,
+            c_bn,
+        };
+        // What an IMU would have measured on the coasted motion, resolved at the end
+        // attitude: ω_ib^b = φ / T + C_n^b ω_in^n; f^b = C_n^b (−g + (2ω_ie + ω_en) × v),
+        // the specific force of unaccelerated motion (Groves eq. 5.54 with v̇ = 0). The
+        // filter reads the extrapolated turn back from it.
+        let w_ib_b = phi / dt_s + c_bn.tr_mul(&w_in);
+        let f_b = c_bn.tr_mul(&(-earth.gravity_ned() + (w_ie + w_in).cross(&v)));
+        self.last = Some(ImuIncrement {
+            t_s,
+            dt_s,
+            dtheta_rad: w_ib_b * dt_s,
+            dv_mps: f_b * dt_s,
+        });
+        // No coning/sculling history across a gap: the next increment starts afresh.
+        self.history_valid = false;
+        self.relevel_until_t_s = Some(t_s + RELEVEL_WINDOW_S);
+        self.relevel_pitch = dt_s >= RELEVEL_PITCH_MIN_GAP_S;
+        self.geodetic_rate_prev = rates;
+        self.accel_ned_prev_mps2 = Vector3::zeros();
+    }
+
     /// Closed-loop feedback (see [`crate::NavCorrection`] for the sign conventions).
     /// A correction with a non-finite component is ignored and counted.
     pub fn apply_correction(&mut self, c: &crate::NavCorrection) {
@@ -354,6 +559,9 @@ impl Strapdown {
             accel_ned_prev_mps2: self.accel_ned_prev_mps2.into(),
             steps_since_orthonormalize: self.steps_since_orthonormalize,
             stats: self.stats,
+            gaps: self.gaps.clone(),
+            relevel_until_t_s: self.relevel_until_t_s,
+            relevel_pitch: self.relevel_pitch,
         }
     }
 
@@ -386,6 +594,9 @@ impl Strapdown {
             accel_ned_prev_mps2: s.accel_ned_prev_mps2.into(),
             steps_since_orthonormalize: s.steps_since_orthonormalize,
             stats: s.stats,
+            gaps: s.gaps.clone(),
+            relevel_until_t_s: s.relevel_until_t_s,
+            relevel_pitch: s.relevel_pitch,
         }
     }
 }
@@ -439,6 +650,15 @@ pub struct StrapdownSnapshot {
     pub accel_ned_prev_mps2: [f64; 3],
     pub steps_since_orthonormalize: u32,
     pub stats: StepStats,
+    /// The gap rule's nominal interval (absent in older snapshots: learnt afresh).
+    #[serde(default)]
+    pub gaps: GapDetector,
+    /// Open levelling window after a coasted gap.
+    #[serde(default)]
+    pub relevel_until_t_s: Option<f64>,
+    /// Whether that levelling includes the pitch.
+    #[serde(default)]
+    pub relevel_pitch: bool,
 }
 
 #[cfg(test)]
