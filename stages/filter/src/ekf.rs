@@ -925,22 +925,8 @@ impl Ekf {
 
     /// NIS of `rows` against the current x̂ with `extra` added to P.
     fn nis_with(&self, rows: &[MeasRow], extra: &Matrix) -> f64 {
-        let m = rows.len();
-        let p = self.p + extra;
-        let mut s = DMatrix::<f64>::zeros(m, m);
-        let mut nu = DVector::<f64>::zeros(m);
-        for (i, ri) in rows.iter().enumerate() {
-            let ph = p * ri.h.transpose();
-            nu[i] = ri.y - (ri.h * self.x)[0];
-            for (j, rj) in rows.iter().enumerate() {
-                s[(i, j)] = (rj.h * ph)[0];
-            }
-            s[(i, i)] += ri.r;
-        }
-        match s.cholesky() {
-            Some(ch) => nu.dot(&ch.solve(&nu)),
-            None => f64::INFINITY,
-        }
+        // k = 1 multiplies exactly, so this is the plain NIS of P + extra.
+        self.nis_of(rows, &(self.p + extra), 1.0)
     }
 
     /// (k − 1) times the velocity and bias block of P (zero elsewhere): a principal block
@@ -1233,11 +1219,16 @@ impl Ekf {
 
     /// NIS of `rows` against the current x̂ with P scaled by `k`.
     fn nis_scaled(&self, rows: &[MeasRow], k: f64) -> f64 {
+        self.nis_of(rows, &self.p, k)
+    }
+
+    /// NIS of `rows` against the current x̂ with innovation covariance k·HPHᵀ + R.
+    fn nis_of(&self, rows: &[MeasRow], p: &Matrix, k: f64) -> f64 {
         let m = rows.len();
         let mut s = DMatrix::<f64>::zeros(m, m);
         let mut nu = DVector::<f64>::zeros(m);
         for (i, ri) in rows.iter().enumerate() {
-            let ph = self.p * ri.h.transpose();
+            let ph = p * ri.h.transpose();
             nu[i] = ri.y - (ri.h * self.x)[0];
             for (j, rj) in rows.iter().enumerate() {
                 s[(i, j)] = k * (rj.h * ph)[0];

@@ -143,7 +143,11 @@ pub fn position_features(
     }
     let mut out = Vec::with_capacity(features.len());
     let mut outside = Vec::new();
-    let ends = TrackEnds::read(odometer, track)?;
+    // Read the track and the odometer again only when a finding needs the ends.
+    let ends = match placed.iter().any(Option::is_none) {
+        true => TrackEnds::read(odometer, track)?,
+        false => None,
+    };
     for (f, row) in features.iter().zip(placed) {
         let (r, beyond_m) = match (row, &ends) {
             (Some(r), _) => (r, 0.0),
