@@ -54,8 +54,9 @@ pub struct FilterConfig {
     pub odometer_extra_std_mps: f64,
     /// Random walk of each wheel's scale factor (1/√s).
     pub odometer_scale_rw_per_sqrt_s: f64,
-    /// A wheel whose speed differs from the median of the others and the INS by more
-    /// than this (m/s) plus `slip_threshold_rel` × speed is excluded (slip).
+    /// A wheel whose speed differs by more than this (m/s) plus `slip_threshold_rel` ×
+    /// speed from the reading most wheels agree with is excluded (slip); the INS breaks
+    /// ties between disagreeing wheels (see `Ekf::slip_screen`).
     pub slip_threshold_mps: f64,
     pub slip_threshold_rel: f64,
     /// Non-holonomic constraint 1σ on lateral and vertical body velocity (m/s), applied

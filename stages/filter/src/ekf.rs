@@ -300,10 +300,12 @@ const MAX_GAP_SUBSTEPS: usize = 4000;
 /// δv = [v×] δθ − u δs, over a sub-step dt of a gap of length T (white densities σ² T, so
 /// the variances added over the gap are (σ T)²):
 /// Q_vv = σ_s² uuᵀ + [v×] Q_θ [v×]ᵀ, Q_vψ = −[v×] Q_θ, Q_ψψ = Q_θ + σ_φ² uuᵀ, with
-/// Q_θ = σ_θ² (I − uuᵀ), σ_θ² T² = (σ_turn T)² + (α/2)²: the turn rate's 1σ over the gap
-/// plus half the turn α the coast extrapolated (did the bend go on, or end at once?). The
-/// turn moves attitude and velocity together, so it is invisible to the non-holonomic
-/// constraint, as a PIG following its pipe is.
+/// Q_θ T² = (σ_turn T)² (I − uuᵀ) + (α/2)² rrᵀ: the turn rate's 1σ over the gap in any
+/// direction across the axis, plus half the turn α the coast extrapolated about that
+/// turn's own axis r (did the bend go on, or end at once? The same bend, in its own
+/// plane: a horizontal corner leaves the heading uncertain, not the pitch). The turn moves
+/// attitude and velocity together, so it is invisible to the non-holonomic constraint, as
+/// a PIG following its pipe is.
 #[derive(Debug, Clone, Copy)]
 struct GapNoise {
     vv: Matrix3<f64>,
@@ -312,13 +314,17 @@ struct GapNoise {
 }
 
 impl GapNoise {
-    fn new(cfg: &FilterConfig, nav: &NavState, gap_s: f64, dt_s: f64, turn_rad: f64) -> Self {
+    /// `turn_b_rad`: the turn across the axis the coast extrapolated, as a body-frame
+    /// rotation vector (its x part, the roll, is not a turn).
+    fn new(cfg: &FilterConfig, nav: &NavState, gap_s: f64, dt_s: f64, turn_b_rad: &Vector3<f64>) -> Self {
         let u = nav.c_bn.column(0).into_owned();
         let uu = u * u.transpose();
         let k = gap_s * dt_s;
-        let turn_var =
-            (cfg.imu_gap_turn_rate_std_deg_s.to_radians() * gap_s).powi(2) + (0.5 * turn_rad).powi(2);
-        let q_theta = (Matrix3::identity() - uu) * (turn_var / (gap_s * gap_s) * k);
+        let any_turn_var = (cfg.imu_gap_turn_rate_std_deg_s.to_radians() * gap_s).powi(2);
+        let r = nav.c_bn * Vector3::new(0.0, turn_b_rad.y, turn_b_rad.z);
+        // (α/2)² r̂r̂ᵀ = r rᵀ / 4 with r = α r̂.
+        let q_theta =
+            ((Matrix3::identity() - uu) * any_turn_var + r * r.transpose() * 0.25) * (k / (gap_s * gap_s));
         let vx = skew(&nav.v_ned_mps);
         Self {
             vv: uu * (cfg.imu_gap_accel_std_mps2.powi(2) * k) + vx * q_theta * vx.transpose(),
@@ -683,7 +689,7 @@ impl Ekf {
         let w_in = earth::earth_rate_ned(nav.lat_rad)
             + earth::transport_rate_ned(nav.lat_rad, nav.h_m, &nav.v_ned_mps);
         let nb = inc.dtheta_rad - nav.c_bn.tr_mul(&w_in) * gap_s;
-        let noise = GapNoise::new(&self.cfg, nav, gap_s, dt, nb.y.hypot(nb.z));
+        let noise = GapNoise::new(&self.cfg, nav, gap_s, dt, &nb);
         for _ in 0..n {
             self.propagate_over(&f, dt, Some(&noise));
         }
@@ -1151,23 +1157,28 @@ impl Ekf {
         rep
     }
 
-    /// A wheel is kept when it agrees, within the slip threshold, with the median of the
-    /// other wheels and the INS (the INS votes so that two wheels can outvote neither).
+    /// The wheels to use: those agreeing, within the slip threshold, with the reading
+    /// the most wheels agree with. Wheels are compared by their residuals against the INS
+    /// at each wheel (speed − INS speed there), so lever arms and the INS's own error
+    /// cancel. The INS only breaks a tie (two wheels that disagree: the one it agrees
+    /// with, else the nearer), never outvotes agreeing wheels: after an IMU gap in a
+    /// corner its speed ran away at g·sin(0.5°) and, as the upper of a two-voter
+    /// "median", it excluded both agreeing wheels for 40 s (32 m off). A lone wheel is
+    /// kept: the χ² gate judges it against the INS with the INS's covariance, and its
+    /// refusals count towards the lock-out recovery, which a slip exclusion does not.
     fn slip_screen(&self, speeds: &[f64], ins: &[f64]) -> Vec<bool> {
+        let residual: Vec<f64> = speeds.iter().zip(ins).map(|(s, i)| s - i).collect();
+        let tol = |w: usize| self.cfg.slip_threshold_mps + self.cfg.slip_threshold_rel * speeds[w].abs();
+        let agree = |a: usize, b: usize| (residual[a] - residual[b]).abs() <= tol(b);
+        let support = |w: usize| (0..speeds.len()).filter(|&j| agree(j, w)).count();
+        // Most support first, then agreement with the INS, then nearness to it.
+        let rank = |w: usize| (support(w), residual[w].abs() <= tol(w), -residual[w].abs());
+        let best = (0..speeds.len()).max_by(|&a, &b| {
+            let (ra, rb) = (rank(a), rank(b));
+            ra.0.cmp(&rb.0).then(ra.1.cmp(&rb.1)).then(ra.2.total_cmp(&rb.2))
+        });
         (0..speeds.len())
-            .map(|w| {
-                let mut voters: Vec<f64> = speeds
-                    .iter()
-                    .enumerate()
-                    .filter(|(j, _)| *j != w)
-                    .map(|(_, s)| *s)
-                    .collect();
-                voters.push(ins[w]);
-                voters.sort_by(f64::total_cmp);
-                let med = voters[voters.len() / 2];
-                let tol = self.cfg.slip_threshold_mps + self.cfg.slip_threshold_rel * med.abs();
-                (speeds[w] - med).abs() <= tol
-            })
+            .map(|w| best.is_some_and(|b| agree(w, b)))
             .collect()
     }
 

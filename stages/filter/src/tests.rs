@@ -345,10 +345,10 @@ fn a_slipping_wheel_is_excluded_and_counted() {
     let mut slips = 0;
     for epoch in 0..20 {
         idle(&mut ekf, &mut nav, 0.1);
-        // Wheels 1 and 2 roll at 1 m/s; wheel 3 spins at 1.5 m/s from epoch 10 on.
+        // Wheels 1 and 2 roll at 1 m/s; wheel 3 spins at 1.6 m/s from epoch 10 on.
         d[0] += 0.1;
         d[1] += 0.1;
-        d[2] += if epoch >= 10 { 0.15 } else { 0.1 };
+        d[2] += if epoch >= 10 { 0.16 } else { 0.1 };
         let rep = ekf.update_odometer(&nav, nav.t_s, &d);
         slips += rep.rows_rejected;
         let c = ekf.feedback();
@@ -356,12 +356,55 @@ fn a_slipping_wheel_is_excluded_and_counted() {
         ekf.close_epoch(&nav);
     }
     // The first call only anchors the distances; with a 0.5 s interval the updates come
-    // at epochs 5, 10 and 15. Wheel 3 is 0.1 m/s fast over (5, 10] and 0.5 m/s over
+    // at epochs 5, 10 and 15. Wheel 3 is 0.12 m/s fast over (5, 10] and 0.6 m/s over
     // (10, 15]: both exceed the 0.05 + 5 % threshold.
     assert_eq!(ekf.stats().slip_exclusions, [0, 0, 2, 0]);
     assert_eq!(slips, 2);
     assert_eq!(ekf.stats().odometer.accepted, 3 * 3 - 2);
     assert_eq!(ekf.stats().odometer.rejected, 0);
+}
+
+/// `epochs` of 0.1 s at the INS speed of `nav`, the two wheels rolling at `wheel_mps`
+/// each; returns the slip exclusions per wheel and the INS speed at the end.
+fn two_wheels(nav_speed_mps: f64, wheel_mps: [f64; 2], epochs: usize) -> ([u64; 2], f64) {
+    let mut nav = level_north(nav_speed_mps);
+    let mut ekf = Ekf::new(FilterConfig::default(), &run_config(), &nav).unwrap();
+    let mut d = [0.0f64; 2];
+    for _ in 0..epochs {
+        idle(&mut ekf, &mut nav, 0.1);
+        for (d, v) in d.iter_mut().zip(wheel_mps) {
+            *d += 0.1 * v;
+        }
+        ekf.update_odometer(&nav, nav.t_s, &d);
+        let c = ekf.feedback();
+        nav = nav.corrected(&c);
+        ekf.close_epoch(&nav);
+    }
+    let s = ekf.stats().slip_exclusions;
+    ([s[0], s[1]], nav.v_ned_mps.norm())
+}
+
+#[test]
+fn two_agreeing_wheels_are_kept_when_the_ins_runs_away() {
+    // The INS 0.3 m/s fast (an unseen tilt after an IMU gap), both wheels at 1 m/s: the
+    // INS, the upper of a two-voter "median", used to exclude both wheels for good.
+    let (slips, speed) = two_wheels(1.3, [1.0, 1.0], 150);
+    assert_eq!(slips, [0, 0]);
+    // The gate refuses 0.3 m/s against the filter's σ until the lock-out recovery
+    // (10 refusals, one update per 0.5 s) opens it; then the wheels win.
+    assert!((speed - 1.0).abs() < 0.01, "INS speed {speed} m/s, wheels 1 m/s");
+}
+
+#[test]
+fn between_two_disagreeing_wheels_the_ins_picks_the_one_that_rolls() {
+    // 30 epochs: the first call anchors, then 5 updates (0.5 s interval).
+    let slow = two_wheels(1.0, [0.7, 1.0], 30);
+    assert_eq!(slow.0, [5, 0]);
+    // A wheel reading fast (spinning on a weld bead) is caught alike; as the upper of
+    // the "median" it used to exclude the good wheel too.
+    let fast = two_wheels(1.0, [1.3, 1.0], 30);
+    assert_eq!(fast.0, [5, 0]);
+    assert!((fast.1 - 1.0).abs() < 0.01, "{}", fast.1);
 }
 
 /// Runs a straight segment with holds; returns (heading σ at hold start, at the end).
@@ -803,6 +846,42 @@ fn gap_step(ekf: &mut Ekf, nav: &mut NavState, gap_s: f64) -> bool {
         dv_mps: nav.c_bn.tr_mul(&Vector3::new(0.0, 0.0, -9.8)) * gap_s,
     };
     ekf.predict(nav, &inc)
+}
+
+#[test]
+fn a_gap_inside_a_level_corner_leaves_the_heading_uncertain_not_the_pitch() {
+    // 0.2 s of a 43 °/s corner (the corridor's) missing: the coast extrapolated 7.8° of
+    // turn about the vertical; half of it is the heading's 1σ, while the axis's pitch
+    // only gets the turn rate's 1 °/s × 0.2 s.
+    let mut nav = level_north(1.0);
+    let mut ekf = Ekf::new(FilterConfig::default(), &run_config(), &nav).unwrap();
+    run_steps(&mut ekf, &mut nav, 2.0);
+    let before = *ekf.covariance();
+    let (gap_s, turn_rad) = (0.2, 7.8f64.to_radians());
+    nav.t_s += gap_s;
+    let inc = ImuIncrement {
+        t_s: nav.t_s,
+        dt_s: gap_s,
+        dtheta_rad: Vector3::new(0.0, 0.0, turn_rad),
+        dv_mps: Vector3::new(0.0, 0.0, -9.8) * gap_s,
+    };
+    ekf.predict(&nav, &inc);
+    assert_eq!(ekf.stats().imu_gaps, 1);
+    let p = *ekf.covariance();
+    let grown = |i: usize| (p[(i, i)] - before[(i, i)]).sqrt().to_degrees();
+    let any_turn_deg = FilterConfig::default().imu_gap_turn_rate_std_deg_s * gap_s;
+    let heading = grown(ATT + 2);
+    let want = (any_turn_deg.powi(2) + (0.5 * turn_rad.to_degrees()).powi(2)).sqrt();
+    assert!(
+        (heading - want).abs() < 0.02 * want,
+        "heading σ grew {heading}°, want {want}°"
+    );
+    // Body x = north: the axis's pitch is the attitude error about east.
+    let pitch = grown(ATT + 1);
+    assert!(
+        (pitch - any_turn_deg).abs() < 0.02 * any_turn_deg,
+        "pitch σ grew {pitch}°"
+    );
 }
 
 #[test]
