@@ -195,6 +195,22 @@ impl StageLogic for FilterStage {
             );
         }
         self.references_unapplied = agms.len() as u64 + u64::from(end_t_s.is_some());
+        if let Some(ekf) = self.filter.ekf().filter(|e| e.config().learns_wheel_offsets()) {
+            let cal = ekf.wheel_offsets();
+            if cal.used > 0 {
+                let arms: Vec<String> = (0..self.filter.wheels())
+                    .map(|w| {
+                        let l = ekf.wheel_lever_arm(w);
+                        format!("d{}: y {:+.3} z {:+.3}", w + 1, l.y, l.z)
+                    })
+                    .collect();
+                tracing::info!(
+                    "wheel offsets learnt from {} odometer intervals (m, body right/down of the axis): {}",
+                    cal.used,
+                    arms.join(", ")
+                );
+            }
+        }
         self.flush(self.last_header, out)
     }
 
@@ -215,6 +231,10 @@ impl StageLogic for FilterStage {
             ("slip_exclusions".into(), s.slip_exclusions.iter().sum()),
             ("references_unapplied".into(), self.references_unapplied),
             ("imu_gaps_inflated".into(), s.imu_gaps),
+            (
+                "wheel_offset_intervals_refused".into(),
+                self.filter.ekf().map_or(0, |e| e.wheel_offsets().refused),
+            ),
         ]
     }
 }

@@ -48,8 +48,13 @@ pub struct FilterConfig {
     // --- odometer / NHC ---
     /// Odometer speed update interval (s); a multiple of `epoch_s` works best.
     pub odometer_interval_s: f64,
-    /// Lever arm (body FRD, m) of each wheel's contact point from the IMU.
+    /// Lever arm (body FRD, m) of each wheel's contact point from the IMU. Empty (the
+    /// default): learnt in turns when `wheel_offset_calibration` is on
+    /// ([`crate::wheel_offsets`]).
     pub wheel_lever_arms_m: Vec<[f64; 3]>,
+    /// Learn the wheels' offsets across the axis from the turns (default true); only
+    /// when `wheel_lever_arms_m` is not given.
+    pub wheel_offset_calibration: bool,
     /// Extra 1σ of the wheel speed (m/s): mounting, wheel bounce.
     pub odometer_extra_std_mps: f64,
     /// Random walk of each wheel's scale factor (1/√s).
@@ -141,6 +146,7 @@ impl Default for FilterConfig {
             zaru_extra_std_rad_s: 1e-5,
             odometer_interval_s: 0.5,
             wheel_lever_arms_m: Vec::new(),
+            wheel_offset_calibration: true,
             odometer_extra_std_mps: 0.005,
             odometer_scale_rw_per_sqrt_s: 1e-6,
             slip_threshold_mps: 0.05,
@@ -167,7 +173,12 @@ impl Default for FilterConfig {
 }
 
 impl FilterConfig {
-    /// Lever arm of wheel `i` (zero when not configured).
+    /// Whether the wheels' lever arms are learnt rather than configured.
+    pub fn learns_wheel_offsets(&self) -> bool {
+        self.wheel_offset_calibration && self.wheel_lever_arms_m.is_empty()
+    }
+
+    /// Configured lever arm of wheel `i` (zero when not configured).
     pub fn wheel_lever_arm(&self, i: usize) -> Vector3<f64> {
         self.wheel_lever_arms_m
             .get(i)

@@ -22,6 +22,7 @@ use crate::model::{
 };
 use crate::record::{EpochRecord, NavSnapshot};
 use crate::state::*;
+use crate::wheel_offsets::WheelOffsets;
 use crate::FilterError;
 use nalgebra::{DMatrix, DVector, Matrix3, Vector3};
 use pignav_core::attitude::{euler_from_dcm, skew, wrap_pi};
@@ -278,6 +279,8 @@ pub struct Ekf {
     pub(crate) gaps: GapDetector,
     /// The levelling window after the last IMU gap, while it is open.
     pub(crate) level: Option<LevelWindow>,
+    /// The wheels' offsets across the axis, learnt in turns.
+    pub(crate) wheel_offsets: WheelOffsets,
 }
 
 /// The nav-frame specific force summed over the current epoch, in the window after an
@@ -580,6 +583,7 @@ impl Ekf {
             work: Box::new(PropagationWork::new()),
             gaps: GapDetector::new(),
             level: None,
+            wheel_offsets: WheelOffsets::default(),
         })
     }
 
@@ -594,6 +598,18 @@ impl Ekf {
     }
     pub fn stats(&self) -> &FilterStats {
         &self.stats
+    }
+    /// Lever arm of wheel `w` the odometer update uses: configured, or learnt so far.
+    pub fn wheel_lever_arm(&self, w: usize) -> Vector3<f64> {
+        if self.cfg.learns_wheel_offsets() {
+            self.wheel_offsets.lever_arm(w)
+        } else {
+            self.cfg.wheel_lever_arm(w)
+        }
+    }
+    /// The wheel-offset calibration ([`crate::wheel_offsets`]).
+    pub fn wheel_offsets(&self) -> &WheelOffsets {
+        &self.wheel_offsets
     }
     /// Running estimates of the odometer scale errors (measured = (1 + k) true).
     pub fn odometer_scales(&self) -> &[f64; MAX_FILTER_WHEELS] {
@@ -1130,10 +1146,16 @@ impl Ekf {
         for w in 0..wheels {
             let raw = (wheel_distances_m[w] - last[w]) / t;
             speeds.push(raw / (1.0 + self.odo_scale[w]));
-            ins.push(vb.x + w_mean.cross(&self.cfg.wheel_lever_arm(w)).x);
+            ins.push(vb.x + w_mean.cross(&self.wheel_lever_arm(w)).x);
         }
         let keep = self.slip_screen(&speeds, &ins);
         let base_r = 2.0 * self.odo_noise_std_m.powi(2) / (t * t) + self.cfg.odometer_extra_std_mps.powi(2);
+        if self.cfg.learns_wheel_offsets() {
+            // After the screen and before the updates: this interval is judged by what
+            // the earlier ones taught, and teaches against the INS it was judged by.
+            let residual: Vec<f64> = speeds.iter().map(|s| s - vb.x).collect();
+            self.wheel_offsets.learn(&residual, vb.x, &w_mean, base_r);
+        }
         for w in 0..wheels {
             if !keep[w] {
                 self.stats.slip_exclusions[w] += 1;

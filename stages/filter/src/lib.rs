@@ -23,6 +23,7 @@ pub mod record;
 pub mod snapshot;
 pub mod state;
 pub mod synthetic;
+pub mod wheel_offsets;
 
 pub use config::{FilterConfig, JunctionModel};
 pub use ekf::{Ekf, FilterStats, Hold, UpdateCount, UpdateReport};

@@ -173,6 +173,11 @@ impl OnlineFilter {
         self.ekf.as_ref()
     }
 
+    /// Odometer wheels in the run (0 before the first odometer row).
+    pub fn wheels(&self) -> usize {
+        self.wheels
+    }
+
     /// One batch of nav states of engine epoch `epoch` (empty while the mechanization
     /// aligns); `batch_t_s` orders empty batches.
     pub fn on_nav(

@@ -38,6 +38,8 @@ pub struct EkfSnapshot {
     gaps: pignav_mechanization::GapDetector,
     #[serde(default)]
     level: Option<crate::ekf::LevelWindow>,
+    #[serde(default)]
+    wheel_offsets: crate::wheel_offsets::WheelOffsets,
     /// `config.imu_gap_periods`, which is no config key (set by the engine).
     #[serde(default = "default_gap_periods")]
     imu_gap_periods: f64,
@@ -75,6 +77,7 @@ impl Ekf {
             stats: self.stats.clone(),
             gaps: self.gaps.clone(),
             level: self.level,
+            wheel_offsets: self.wheel_offsets.clone(),
             imu_gap_periods: self.cfg.imu_gap_periods,
         }
     }
@@ -116,6 +119,7 @@ impl Ekf {
             work: Box::new(crate::ekf::PropagationWork::new()),
             gaps: s.gaps,
             level: s.level,
+            wheel_offsets: s.wheel_offsets,
             cfg: FilterConfig {
                 imu_gap_periods: s.imu_gap_periods,
                 ..s.config

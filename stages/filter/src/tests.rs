@@ -384,6 +384,67 @@ fn two_wheels(nav_speed_mps: f64, wheel_mps: [f64; 2], epochs: usize) -> ([u64; 
     ([s[0], s[1]], nav.v_ned_mps.norm())
 }
 
+/// 20 s round a 0.75 rad/s turn to the right at 1 m/s with two wheels 0.2 m left and
+/// right of the axis (the corridor robot in a corner); returns the filter at the end.
+fn circling_on_offset_wheels(cfg: FilterConfig) -> Ekf {
+    let (omega, dt) = (0.75, 0.01);
+    let mut nav = level_north(1.0);
+    let mut ekf = Ekf::new(cfg, &run_config(), &nav).unwrap();
+    let offsets = [-0.2, 0.2];
+    let mut d = [0.0f64; 2];
+    for _ in 0..2000 {
+        nav.t_s += dt;
+        nav.c_bn *= pignav_core::attitude::dcm_from_rotation_vector(&Vector3::new(0.0, 0.0, omega * dt));
+        nav.v_ned_mps = nav.c_bn * Vector3::new(1.0, 0.0, 0.0);
+        // Centripetal ω × v to the right, gravity up: what the accelerometers read.
+        let f_b = Vector3::new(0.0, omega, 0.0) + nav.c_bn.tr_mul(&Vector3::new(0.0, 0.0, -9.8));
+        let inc = ImuIncrement {
+            t_s: nav.t_s,
+            dt_s: dt,
+            dtheta_rad: Vector3::new(0.0, 0.0, omega * dt),
+            dv_mps: f_b * dt,
+        };
+        for (d, y) in d.iter_mut().zip(offsets) {
+            // A wheel right of the axis in a right turn rolls the inside of it.
+            *d += (1.0 - omega * y) * dt;
+        }
+        if ekf.predict(&nav, &inc) {
+            ekf.update_odometer(&nav, nav.t_s, &d);
+            let c = ekf.feedback();
+            nav = nav.corrected(&c);
+            ekf.close_epoch(&nav);
+        }
+    }
+    ekf
+}
+
+#[test]
+fn wheels_off_the_axis_are_learnt_in_a_turn_and_then_kept() {
+    let ekf = circling_on_offset_wheels(FilterConfig::default());
+    let cal = ekf.wheel_offsets();
+    assert!(cal.used >= 35, "{} intervals learnt from", cal.used);
+    for (w, want) in [(0, -0.2), (1, 0.2)] {
+        let got = ekf.wheel_lever_arm(w);
+        assert!(
+            (got.y - want).abs() < 0.005 && got.z.abs() < 0.005,
+            "wheel {w}: {got:?}"
+        );
+    }
+    // Only the first interval, before anything was learnt, sees the wheels 0.3 m/s apart.
+    assert!(
+        ekf.stats().slip_exclusions.iter().sum::<u64>() <= 1,
+        "{:?}",
+        ekf.stats().slip_exclusions
+    );
+    // Without the calibration one wheel is excluded in every interval.
+    let blind = circling_on_offset_wheels(FilterConfig {
+        wheel_offset_calibration: false,
+        ..FilterConfig::default()
+    });
+    assert!(blind.stats().slip_exclusions.iter().sum::<u64>() >= 35);
+    assert_eq!(blind.wheel_offsets().used, 0);
+}
+
 #[test]
 fn two_agreeing_wheels_are_kept_when_the_ins_runs_away() {
     // The INS 0.3 m/s fast (an unseen tilt after an IMU gap), both wheels at 1 m/s: the
