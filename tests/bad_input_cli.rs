@@ -114,7 +114,7 @@ fn edit_toml(run: &Path, from: &str, to: &str) -> usize {
 }
 
 /// Recovery counters of the stages (the loss counters are checked by the engine tests).
-const RECOVERIES: [(&str, &str); 9] = [
+const RECOVERIES: [(&str, &str); 10] = [
     ("ingest", "imu_gaps"),
     ("ingest", "imu_saturated"),
     ("mechanization", "increments_rejected_implausible"),
@@ -124,6 +124,7 @@ const RECOVERIES: [(&str, &str); 9] = [
     ("filter", "position_updates_rejected"),
     ("filter", "odometer_updates_rejected"),
     ("filter", "slip_exclusions"),
+    ("filter", "wheel_offset_intervals_refused"),
 ];
 
 fn assert_recoveries(c: &std::collections::BTreeMap<(String, String), u64>, want: &[(&str, &str, u64)]) {
@@ -399,8 +400,45 @@ fn odometer_jump_on_one_wheel_is_excluded_as_slip() {
         }
         write(r, "odometer.csv", &l);
     });
-    assert_recoveries(&c.succeeds(), &[("filter", "slip_exclusions", 1)]);
+    // The interval of the jump teaches the wheel-offset calibration nothing either.
+    assert_recoveries(
+        &c.succeeds(),
+        &[
+            ("filter", "slip_exclusions", 1),
+            ("filter", "wheel_offset_intervals_refused", 1),
+        ],
+    );
     c.logs("stage filter: recovered from bad input: slip_exclusions = 1");
+    assert!(
+        !c.r.stderr.contains("was excluded as slipping in"),
+        "{}",
+        c.r.stderr
+    );
+}
+
+#[test]
+fn a_dead_wheel_is_named_and_the_others_carry_the_run() {
+    // Wheel d2 stops counting a third of the way into the motion (a broken encoder).
+    let c = Case::new(|r| {
+        let mut l = lines(r, "odometer.csv");
+        let rows = l.len();
+        let from = rows - 2 * (rows - 1) / 3;
+        let stuck: String = l[from].split(',').nth(2).unwrap().to_string();
+        for row in l.iter_mut().skip(from) {
+            let mut f: Vec<String> = row.split(',').map(str::to_string).collect();
+            f[2] = stuck.clone();
+            *row = f.join(",");
+        }
+        write(r, "odometer.csv", &l);
+    });
+    let counts = c.succeeds();
+    let excluded = counter(&counts, "filter", "slip_exclusions");
+    // Most of the run's odometer intervals (the warning's rule); each one counted.
+    assert!(excluded >= 10, "{excluded} exclusions");
+    c.logs(&format!(
+        "odometer.csv: wheel d2 was excluded as slipping in {excluded} of "
+    ));
+    c.logs("(dead, blocked, or a wrong pulse constant?); the other wheels carried the run");
 }
 
 #[test]

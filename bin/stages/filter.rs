@@ -141,6 +141,22 @@ impl FilterStage {
     }
 }
 
+/// A wheel the slip screen excluded in most intervals is not slipping now and then: it
+/// is dead, blocked or counts with the wrong pulse constant. The run goes on with the
+/// others; the operator should hear of it by name.
+fn warn_of_wheels_mostly_excluded(stats: &pignav_filter::FilterStats) {
+    let intervals = stats.odometer_intervals;
+    for (w, &excluded) in stats.slip_exclusions.iter().enumerate() {
+        if intervals >= 10 && 2 * excluded > intervals {
+            tracing::warn!(
+                "odometer.csv: wheel d{} was excluded as slipping in {excluded} of {intervals} odometer intervals \
+                 (dead, blocked, or a wrong pulse constant?); the other wheels carried the run",
+                w + 1
+            );
+        }
+    }
+}
+
 impl StageLogic for FilterStage {
     fn on_message(&mut self, input: usize, msg: &Message, out: &mut Outputs<'_>) -> Result<()> {
         let key = *msg.header();
@@ -195,6 +211,9 @@ impl StageLogic for FilterStage {
             );
         }
         self.references_unapplied = agms.len() as u64 + u64::from(end_t_s.is_some());
+        if let Some(ekf) = self.filter.ekf() {
+            warn_of_wheels_mostly_excluded(ekf.stats());
+        }
         if let Some(ekf) = self.filter.ekf().filter(|e| e.config().learns_wheel_offsets()) {
             let cal = ekf.wheel_offsets();
             if cal.used > 0 {

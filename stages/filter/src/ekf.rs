@@ -63,6 +63,10 @@ pub struct FilterStats {
     pub hold: UpdateCount,
     /// Wheel readings excluded as slipping, per wheel.
     pub slip_exclusions: [u64; MAX_FILTER_WHEELS],
+    /// Odometer intervals whose wheels were compared with the INS (each wheel's reading
+    /// then counts once in `odometer` or `slip_exclusions`).
+    #[serde(default)]
+    pub odometer_intervals: u64,
     pub segments_started: u64,
     /// Updates called outside an epoch (between `close_epoch` and the next due epoch).
     pub out_of_epoch_updates: u64,
@@ -1149,6 +1153,7 @@ impl Ekf {
             ins.push(vb.x + w_mean.cross(&self.wheel_lever_arm(w)).x);
         }
         let keep = self.slip_screen(&speeds, &ins);
+        self.stats.odometer_intervals += 1;
         let base_r = 2.0 * self.odo_noise_std_m.powi(2) / (t * t) + self.cfg.odometer_extra_std_mps.powi(2);
         if self.cfg.learns_wheel_offsets() {
             // After the screen and before the updates: this interval is judged by what

@@ -16,6 +16,9 @@
 //! d_w = k_w v − ω_z y_w + ω_y z_w + noise, with k_w a scale difference the EKF's own scale
 //! states carry (kept here only so it does not leak into y, z). Straight pipe leaves the
 //! prior (zero offsets, 1σ [`PRIOR_OFFSET_STD_M`]); one corner fixes them to millimetres.
+//! An interval with a slipping or dead wheel is skipped whole, so a wheel that stays dead
+//! stops the learning: the filter keeps what it learnt before (at worst the prior, which is
+//! the filter without calibration).
 
 use crate::state::MAX_FILTER_WHEELS;
 use nalgebra::{Matrix3, Vector3};
