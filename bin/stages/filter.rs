@@ -241,6 +241,7 @@ impl StageLogic for FilterStage {
         vec![
             ("position_updates_rejected".into(), s.position.rejected),
             ("position_updates_inflated".into(), s.position_inflated),
+            ("position_updates_reanchored".into(), s.position_reanchored),
             ("odometer_updates_rejected".into(), s.odometer.rejected),
             ("nhc_updates_rejected".into(), s.nhc.rejected),
             ("zupt_updates_rejected".into(), s.zupt.rejected),

@@ -86,6 +86,12 @@ pub struct FilterConfig {
     /// times the filter's σ, e.g. a wrong marker id, stays refused and counted). ≤ 1
     /// disables it.
     pub reference_inflation_max: f64,
+    /// The largest turn (deg) an IMU gap may have hidden. A position reference refused
+    /// after a coasted gap, and not explained by `reference_inflation_max` either, is
+    /// tried against a turn about the vertical at the gap's point of up to this
+    /// (`Ekf::update_position`): a 0.25 s hole swallowing a 45° factory bend left the
+    /// heading 45° off and every later AGM refused. 0 turns it off.
+    pub imu_gap_hidden_turn_max_deg: f64,
     /// A velocity-type update (launcher ZUPT/ZARU, non-holonomic constraint, odometer row)
     /// the gate refuses this many times in a row is a filter locked out by its own
     /// overconfidence, not an outlier (an IMU error run.toml cannot express, e.g. a
@@ -157,6 +163,7 @@ impl Default for FilterConfig {
             standstill_speed_mps: 0.002,
             agm_extra_std_m: 0.0,
             reference_inflation_max: 100.0,
+            imu_gap_hidden_turn_max_deg: 90.0,
             lockout_updates: 10,
             lockout_inflation_max: 1e8,
             junction_model: JunctionModel::Clone,

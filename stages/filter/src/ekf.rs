@@ -25,7 +25,7 @@ use crate::state::*;
 use crate::wheel_offsets::WheelOffsets;
 use crate::FilterError;
 use nalgebra::{DMatrix, DVector, Matrix3, Vector3};
-use pignav_core::attitude::{euler_from_dcm, skew, wrap_pi};
+use pignav_core::attitude::{dcm_from_rotation_vector, euler_from_dcm, skew, wrap_pi};
 use pignav_core::earth;
 use pignav_core::imu::ImuIncrement;
 use pignav_core::runfolder::RunConfig;
@@ -60,6 +60,9 @@ pub struct FilterStats {
     /// Velocity-type updates applied after a lock-out recovery (`lockout_updates`).
     #[serde(default)]
     pub lockout_recoveries: u64,
+    /// Position references applied as the turn an IMU gap hid (`imu_gap_hidden_turn_max_deg`).
+    #[serde(default)]
+    pub position_reanchored: u64,
     pub hold: UpdateCount,
     /// Wheel readings excluded as slipping, per wheel.
     pub slip_exclusions: [u64; MAX_FILTER_WHEELS],
@@ -285,6 +288,21 @@ pub struct Ekf {
     pub(crate) level: Option<LevelWindow>,
     /// The wheels' offsets across the axis, learnt in turns.
     pub(crate) wheel_offsets: WheelOffsets,
+    /// Where the IMU gaps since the last applied position reference ended (at most
+    /// [`MAX_PENDING_GAPS`], the latest kept): a turn may hide in each.
+    pub(crate) pending_gaps: Vec<GapPoint>,
+}
+
+/// Most gaps remembered between two position references.
+pub(crate) const MAX_PENDING_GAPS: usize = 4;
+
+/// The nominal position at the end of an IMU gap.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub(crate) struct GapPoint {
+    pub(crate) t_s: f64,
+    pub(crate) lat_rad: f64,
+    pub(crate) lon_rad: f64,
+    pub(crate) h_m: f64,
 }
 
 /// The nav-frame specific force summed over the current epoch, in the window after an
@@ -588,6 +606,7 @@ impl Ekf {
             gaps: GapDetector::new(),
             level: None,
             wheel_offsets: WheelOffsets::default(),
+            pending_gaps: Vec::new(),
         })
     }
 
@@ -727,6 +746,15 @@ impl Ekf {
         self.distance_m += nav.v_ned_mps.norm() * gap_s;
         self.last_nav = *nav;
         self.stats.imu_gaps += 1;
+        if self.pending_gaps.len() == MAX_PENDING_GAPS {
+            self.pending_gaps.remove(0);
+        }
+        self.pending_gaps.push(GapPoint {
+            t_s: nav.t_s,
+            lat_rad: nav.lat_rad,
+            lon_rad: nav.lon_rad,
+            h_m: nav.h_m,
+        });
         if !self.in_epoch && nav.t_s >= self.next_epoch_t_s - 1e-9 {
             self.p_pred = self.p;
             self.in_epoch = true;
@@ -1243,16 +1271,126 @@ impl Ekf {
             })
             .collect();
         self.count(&mut rep, &rows, |s| &mut s.position);
-        if rep.rows_used == 0 && self.inflate_for(&rows) {
+        if rep.rows_used == 0
+            && (self.inflate_for(&rows) || self.reanchor_hidden_turn(nav, &rows, &meas_minus_nom))
+        {
             // The gate refused a surveyed reference: the covariance, not the marker, is
             // wrong. Applied after the inflation it counts as accepted.
             self.stats.position.rejected -= 1;
-            self.stats.position_inflated += 1;
             let mut again = UpdateReport::none();
             self.count(&mut again, &rows, |s| &mut s.position);
             rep = again;
         }
+        if rep.rows_used > 0 {
+            self.pending_gaps.clear();
+        }
         rep
+    }
+
+    /// How the error state at `nav` moves per radian of a turn about the vertical that
+    /// the IMU gap ending at `lever_m` (NED, from the gap's point to `nav`) hid: the
+    /// coast's path after it is the true one turned by −α about the gap's point, so with
+    /// θ = α ẑ (x̂ = estimate − truth, C_est = (I + [ψ×]) C): δp = [(p − p_gap)×] θ,
+    /// δv = [v×] θ, ψ = −θ (the gap noise's model, `GapNoise`, with the lever from the
+    /// gap's point).
+    fn hidden_turn_direction(lever_m: &Vector3<f64>, v_ned_mps: &Vector3<f64>) -> Vector {
+        let z = Vector3::z();
+        let mut j = Vector::zeros();
+        let (dp, dv) = (lever_m.cross(&z), v_ned_mps.cross(&z));
+        for i in 0..3 {
+            j[POS + i] = dp[i];
+            j[VEL + i] = dv[i];
+            j[ATT + i] = -z[i];
+        }
+        j
+    }
+
+    /// NED vector (m) from the gap's end `g` to `nav`.
+    fn lever_from_gap(nav: &NavState, g: &GapPoint) -> Vector3<f64> {
+        let rm = earth::meridian_radius_m(nav.lat_rad) + nav.h_m;
+        let rn = earth::transverse_radius_m(nav.lat_rad) + nav.h_m;
+        Vector3::new(
+            (nav.lat_rad - g.lat_rad) * rm,
+            wrap_pi(nav.lon_rad - g.lon_rad) * rn * nav.lat_rad.cos(),
+            -(nav.h_m - g.h_m),
+        )
+    }
+
+    /// A position reference refused after coasted IMU gaps, tried as the turn about the
+    /// vertical one of them hid. A turn α at the gap's point moves the reference, seen
+    /// from that point, by α at an unchanged distance (the odometer measured the path),
+    /// so α is the horizontal angle between the lever to the nominal position and the
+    /// lever to the reference, and far too large a turn for the linear model (a 45° bend
+    /// leaves 0.29 of the lever along the track, which no covariance on the linear δp
+    /// reaches). The exact error of that turn is put in x̂ (position, velocity and heading
+    /// turned about the gap's point), P gains that jump's outer product and the turn mode
+    /// with σ = 1° + 10 % of α (booked in P_{k|k−1} like the lock-out recovery), the
+    /// segment hold restarts from
+    /// the turned heading, and the reference is applied on top. Refused (nothing kept)
+    /// when the distances differ by more than 10 % + 1 m, the turn is beyond
+    /// `imu_gap_hidden_turn_max_deg` or the gate still refuses.
+    fn reanchor_hidden_turn(
+        &mut self,
+        nav: &NavState,
+        rows: &[MeasRow],
+        meas_minus_nom: &Vector3<f64>,
+    ) -> bool {
+        let max = self.cfg.imu_gap_hidden_turn_max_deg.to_radians();
+        let horizontal = |v: &Vector3<f64>| Vector3::new(v.x, v.y, 0.0);
+        // The gap whose turn explains the reference best: the smallest mismatch of
+        // distances, then the smallest turn.
+        let mut best: Option<(f64, f64, Vector3<f64>)> = None;
+        for g in &self.pending_gaps {
+            let lever = Self::lever_from_gap(nav, g);
+            let (a, b) = (horizontal(&lever), horizontal(&(lever + meas_minus_nom)));
+            let mismatch = (b.norm() - a.norm()).abs();
+            if a.norm() < 10.0 || mismatch > 0.1 * a.norm() + 1.0 {
+                continue;
+            }
+            let alpha = (a.x * b.y - a.y * b.x).atan2(a.dot(&b));
+            if alpha.abs() > max {
+                continue;
+            }
+            if best
+                .as_ref()
+                .is_none_or(|(m, al, _)| (mismatch, alpha.abs()) < (*m, al.abs()))
+            {
+                best = Some((mismatch, alpha, lever));
+            }
+        }
+        let Some((_, alpha, lever)) = best else {
+            return false;
+        };
+        let (x0, p0, pp0, hold0, pending0) = (self.x, self.p, self.p_pred, self.hold, self.pending_segment);
+        let turn = dcm_from_rotation_vector(&(Vector3::z() * alpha));
+        let lever_true = turn * lever;
+        let v_true = turn * nav.v_ned_mps;
+        let mut jump = Vector::zeros();
+        for i in 0..3 {
+            jump[POS + i] = lever[i] - lever_true[i];
+            jump[VEL + i] = nav.v_ned_mps[i] - v_true[i];
+        }
+        jump[ATT + 2] = -alpha;
+        self.x += jump;
+        let sigma = 1f64.to_radians() + 0.1 * alpha.abs();
+        let j = Self::hidden_turn_direction(&lever_true, &v_true);
+        // The jump itself is booked as this epoch's process noise too: the smoother then
+        // leaves the epochs before it alone (without it, the 0.29-of-the-lever along-track
+        // part of a 45° turn went back into the run before the gap as 100 m of error).
+        let d = j * j.transpose() * (sigma * sigma) + jump * jump.transpose();
+        self.p += d;
+        self.p_pred += d;
+        if let Some(h) = self.hold.take() {
+            self.pending_segment = Some(h.segment);
+        }
+        let gate = self.gates[rows.len().min(MAX_GROUP)];
+        // A NaN NIS explains nothing either.
+        if self.nis_of(rows, &self.p, 1.0).partial_cmp(&gate) != Some(std::cmp::Ordering::Less) {
+            (self.x, self.p, self.p_pred, self.hold, self.pending_segment) = (x0, p0, pp0, hold0, pending0);
+            return false;
+        }
+        self.stats.position_reanchored += 1;
+        true
     }
 
     /// NIS of `rows` against the current x̂ with P scaled by `k`.
@@ -1305,6 +1443,7 @@ impl Ekf {
         // too, so the record keeps P_{k|k} ≤ P_{k|k−1} and the RTS gains stay consistent.
         self.p_pred += self.p * (k - 1.0);
         self.p *= k;
+        self.stats.position_inflated += 1;
         true
     }
 

@@ -40,6 +40,8 @@ pub struct EkfSnapshot {
     level: Option<crate::ekf::LevelWindow>,
     #[serde(default)]
     wheel_offsets: crate::wheel_offsets::WheelOffsets,
+    #[serde(default)]
+    pending_gaps: Vec<crate::ekf::GapPoint>,
     /// `config.imu_gap_periods`, which is no config key (set by the engine).
     #[serde(default = "default_gap_periods")]
     imu_gap_periods: f64,
@@ -78,6 +80,7 @@ impl Ekf {
             gaps: self.gaps.clone(),
             level: self.level,
             wheel_offsets: self.wheel_offsets.clone(),
+            pending_gaps: self.pending_gaps.clone(),
             imu_gap_periods: self.cfg.imu_gap_periods,
         }
     }
@@ -120,6 +123,7 @@ impl Ekf {
             gaps: s.gaps,
             level: s.level,
             wheel_offsets: s.wheel_offsets,
+            pending_gaps: s.pending_gaps,
             cfg: FilterConfig {
                 imu_gap_periods: s.imu_gap_periods,
                 ..s.config

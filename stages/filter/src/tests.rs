@@ -945,6 +945,144 @@ fn a_gap_inside_a_level_corner_leaves_the_heading_uncertain_not_the_pitch() {
     );
 }
 
+/// `secs` of steady 100 Hz motion along `nav`'s velocity (the nominal moves with it),
+/// with the NHC and a wheel rolling at the true speed; epochs closed with their feedback
+/// applied.
+fn cruise(ekf: &mut Ekf, nav: &mut NavState, secs: f64) {
+    let dt = 0.01;
+    let speed = nav.v_ned_mps.norm();
+    let mut wheel_m = 0.0;
+    for _ in 0..(secs / dt).round() as usize {
+        wheel_m += speed * dt;
+        nav.t_s += dt;
+        let rm = earth::meridian_radius_m(nav.lat_rad) + nav.h_m;
+        let rn = earth::transverse_radius_m(nav.lat_rad) + nav.h_m;
+        nav.lat_rad += nav.v_ned_mps.x / rm * dt;
+        nav.lon_rad += nav.v_ned_mps.y / (rn * nav.lat_rad.cos()) * dt;
+        let inc = ImuIncrement {
+            t_s: nav.t_s,
+            dt_s: dt,
+            dtheta_rad: Vector3::zeros(),
+            dv_mps: nav.c_bn.tr_mul(&Vector3::new(0.0, 0.0, -9.8)) * dt,
+        };
+        if ekf.predict(nav, &inc) {
+            ekf.update_nhc(nav);
+            ekf.update_odometer(nav, nav.t_s, &[wheel_m]);
+            let c = ekf.feedback();
+            *nav = nav.corrected(&c);
+            ekf.close_epoch(nav);
+        }
+    }
+}
+
+/// North at 2 m/s, a 0.25 s IMU gap, 200 s more on the coast's heading (north), then
+/// a reference where the PIG really is if the gap hid a turn of `turn_deg` (positive:
+/// to the east) and the path after it was `stretch` times as long as the odometer says.
+fn reference_after_a_hidden_turn(
+    cfg: FilterConfig,
+    turn_deg: f64,
+    stretch: f64,
+) -> (Ekf, NavState, UpdateReport, (f64, f64)) {
+    let mut nav = level_north(2.0);
+    let mut ekf = Ekf::new(cfg, &run_config(), &nav).unwrap();
+    cruise(&mut ekf, &mut nav, 2.0);
+    assert!(gap_step(&mut ekf, &mut nav, 0.25));
+    let c = ekf.feedback();
+    nav = nav.corrected(&c);
+    ekf.close_epoch(&nav);
+    let gap_end = nav;
+    cruise(&mut ekf, &mut nav, 199.8);
+    step_to_epoch(&mut ekf, &mut nav);
+    let (rm, rn) = (
+        earth::meridian_radius_m(nav.lat_rad) + nav.h_m,
+        earth::transverse_radius_m(nav.lat_rad) + nav.h_m,
+    );
+    let north_m = (nav.lat_rad - gap_end.lat_rad) * rm * stretch;
+    let a = turn_deg.to_radians();
+    let lat = gap_end.lat_rad + north_m * a.cos() / rm;
+    let lon = gap_end.lon_rad + north_m * a.sin() / (rn * nav.lat_rad.cos());
+    let rep = ekf.update_position(&nav, lat, lon, nav.h_m, nav.t_s, 0.1);
+    (ekf, nav, rep, (lat, lon))
+}
+
+/// Steps of 0.01 s in place until an epoch is due (left open for an update).
+fn step_to_epoch(ekf: &mut Ekf, nav: &mut NavState) {
+    loop {
+        nav.t_s += 0.01;
+        let inc = ImuIncrement {
+            t_s: nav.t_s,
+            dt_s: 0.01,
+            dtheta_rad: Vector3::zeros(),
+            dv_mps: nav.c_bn.tr_mul(&Vector3::new(0.0, 0.0, -9.8)) * 0.01,
+        };
+        if ekf.predict(nav, &inc) {
+            return;
+        }
+    }
+}
+
+#[test]
+fn a_turn_an_imu_gap_hid_is_found_at_the_next_reference() {
+    // A 45° factory bend inside the gap: 400 m on, the AGM lies 306 m from the coast's
+    // position, mostly across the track but 117 m along it, out of reach of any
+    // inflation of the linear model.
+    let (mut ekf, nav, rep, (lat, lon)) = reference_after_a_hidden_turn(FilterConfig::default(), 45.0, 1.0);
+    assert_eq!(rep.rows_used, 3, "the reference is applied");
+    assert_eq!(ekf.stats().position_reanchored, 1);
+    assert_eq!(ekf.stats().position.rejected, 0);
+    let fixed = nav.corrected(&ekf.feedback());
+    let (_, _, heading) = euler_from_dcm(&fixed.c_bn);
+    assert!(
+        (heading.to_degrees() - 45.0).abs() < 0.5,
+        "heading {}°",
+        heading.to_degrees()
+    );
+    let v = fixed.v_ned_mps;
+    assert!(
+        (v.y.atan2(v.x).to_degrees() - 45.0).abs() < 0.5 && (v.norm() - 2.0).abs() < 0.02,
+        "{v:?}"
+    );
+    let rm = earth::meridian_radius_m(lat);
+    let off_m = ((fixed.lat_rad - lat) * rm).hypot((fixed.lon_rad - lon) * rm * lat.cos());
+    assert!(off_m < 0.5, "{off_m} m from the reference");
+    // The jump is process noise of this epoch for the smoother: P_{k|k−1} ≥ P_{k|k}.
+    let rec = ekf.close_epoch(&fixed);
+    assert!(rec.p_pred[(ATT + 2, ATT + 2)] >= rec.p_post[(ATT + 2, ATT + 2)]);
+    assert!(rec.p_pred[(POS, POS)] > 100.0 * 100.0);
+}
+
+#[test]
+fn a_reference_no_turn_explains_stays_refused_and_leaves_the_filter_as_it_was() {
+    // The same place but a third farther from the gap than the odometer went: no turn
+    // about the gap's point moves it there. (Without the P scaling of
+    // `reference_inflation_max`, which this unaided run's loose P would let through.)
+    let strict = || FilterConfig {
+        reference_inflation_max: 1.0,
+        ..FilterConfig::default()
+    };
+    let (ekf, _, rep, _) = reference_after_a_hidden_turn(strict(), 45.0, 1.33);
+    assert_eq!(rep.rows_used, 0);
+    assert_eq!(
+        (ekf.stats().position_reanchored, ekf.stats().position.rejected),
+        (0, 1)
+    );
+    assert!(ekf.error_state().iter().all(|v| *v == 0.0));
+    // Without a gap nothing is tried either.
+    let mut nav = level_north(2.0);
+    let mut plain = Ekf::new(strict(), &run_config(), &nav).unwrap();
+    cruise(&mut plain, &mut nav, 100.0);
+    step_to_epoch(&mut plain, &mut nav);
+    let rep = plain.update_position(
+        &nav,
+        nav.lat_rad + 1e-4,
+        nav.lon_rad + 1e-4,
+        nav.h_m,
+        nav.t_s,
+        0.1,
+    );
+    assert_eq!((rep.rows_used, plain.stats().position_reanchored), (0, 0));
+}
+
 #[test]
 fn an_imu_gap_inflates_velocity_and_attitude_by_the_motion_it_could_hide() {
     // Heading north at 1.5 m/s, body x = north: u = N.
