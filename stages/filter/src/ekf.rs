@@ -20,7 +20,7 @@ use crate::junction::Phase;
 use crate::model::{
     coast_matrix, euler_sensitivity, system_matrix, BiasModel, Linearization, NoiseDensities,
 };
-use crate::record::{EpochRecord, NavSnapshot};
+use crate::record::{EpochRecord, HiddenTurn, NavSnapshot};
 use crate::state::*;
 use crate::wheel_offsets::WheelOffsets;
 use crate::FilterError;
@@ -291,6 +291,8 @@ pub struct Ekf {
     /// Where the IMU gaps since the last applied position reference ended (at most
     /// [`MAX_PENDING_GAPS`], the latest kept): a turn may hide in each.
     pub(crate) pending_gaps: Vec<GapPoint>,
+    /// A turn found hidden in a gap at this epoch, for its record.
+    pub(crate) hidden_turn: Option<HiddenTurn>,
 }
 
 /// Most gaps remembered between two position references.
@@ -607,6 +609,7 @@ impl Ekf {
             level: None,
             wheel_offsets: WheelOffsets::default(),
             pending_gaps: Vec::new(),
+            hidden_turn: None,
         })
     }
 
@@ -1339,7 +1342,7 @@ impl Ekf {
         let horizontal = |v: &Vector3<f64>| Vector3::new(v.x, v.y, 0.0);
         // The gap whose turn explains the reference best: the smallest mismatch of
         // distances, then the smallest turn.
-        let mut best: Option<(f64, f64, Vector3<f64>)> = None;
+        let mut best: Option<(f64, f64, Vector3<f64>, GapPoint)> = None;
         for g in &self.pending_gaps {
             let lever = Self::lever_from_gap(nav, g);
             let (a, b) = (horizontal(&lever), horizontal(&(lever + meas_minus_nom)));
@@ -1353,12 +1356,12 @@ impl Ekf {
             }
             if best
                 .as_ref()
-                .is_none_or(|(m, al, _)| (mismatch, alpha.abs()) < (*m, al.abs()))
+                .is_none_or(|(m, al, _, _)| (mismatch, alpha.abs()) < (*m, al.abs()))
             {
-                best = Some((mismatch, alpha, lever));
+                best = Some((mismatch, alpha, lever, *g));
             }
         }
-        let Some((_, alpha, lever)) = best else {
+        let Some((_, alpha, lever, gap)) = best else {
             return false;
         };
         let (x0, p0, pp0, hold0, pending0) = (self.x, self.p, self.p_pred, self.hold, self.pending_segment);
@@ -1389,6 +1392,13 @@ impl Ekf {
             (self.x, self.p, self.p_pred, self.hold, self.pending_segment) = (x0, p0, pp0, hold0, pending0);
             return false;
         }
+        self.hidden_turn = Some(HiddenTurn {
+            t_gap_s: gap.t_s,
+            turn_rad: alpha,
+            lat_rad: gap.lat_rad,
+            lon_rad: gap.lon_rad,
+            h_m: gap.h_m,
+        });
         self.stats.position_reanchored += 1;
         true
     }
@@ -1529,6 +1539,7 @@ impl Ekf {
             p_post: self.p,
             p_pred: self.p_pred,
             phi: self.phi_epoch,
+            hidden_turn: self.hidden_turn.take(),
         };
         self.phi_epoch = Matrix::identity();
         self.correction_sum = Vector::zeros();

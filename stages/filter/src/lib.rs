@@ -30,7 +30,7 @@ pub use ekf::{Ekf, FilterStats, Hold, UpdateCount, UpdateReport};
 pub use junction::{junctions_from_truth, JunctionKind, JunctionSpan, Phase, SegmentTracker};
 pub use offline::{run_offline, run_offline_streaming, EpochOutput, OfflineResult, OfflineSummary};
 pub use online::{FilterOutput, OnlineFilter, RunTiming};
-pub use record::{remove_error, trajectory_row, EpochRecord, NavSnapshot};
+pub use record::{remove_error, trajectory_row, EpochRecord, HiddenTurn, NavSnapshot};
 
 /// Errors of the filter stage.
 #[derive(Debug, thiserror::Error)]

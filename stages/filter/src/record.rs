@@ -47,6 +47,42 @@ impl NavSnapshot {
     }
 }
 
+/// A turn an IMU gap hid, found at a later reference (`Ekf::update_position`): the
+/// epochs after the gap's end and before that reference carry the coast's heading, their
+/// path turned by −`turn_rad` about the gap's end. The smoother turns their rows back.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct HiddenTurn {
+    /// The end of the gap (s).
+    pub t_gap_s: f64,
+    /// The turn about the vertical (rad, positive clockwise seen from above: heading up).
+    pub turn_rad: f64,
+    /// Where the gap ended (the pivot).
+    pub lat_rad: f64,
+    pub lon_rad: f64,
+    pub h_m: f64,
+}
+
+impl HiddenTurn {
+    /// Turns `row` (an epoch between the gap and the reference) about the pivot:
+    /// position, horizontal velocity and heading.
+    pub fn apply(&self, row: &mut TrajectoryRow) {
+        let lat = row.lat.to_radians();
+        let rm = pignav_core::earth::meridian_radius_m(lat) + row.h;
+        let rn = (pignav_core::earth::transverse_radius_m(lat) + row.h) * lat.cos();
+        let (n, e) = (
+            (lat - self.lat_rad) * rm,
+            (row.lon.to_radians() - self.lon_rad) * rn,
+        );
+        let (s, c) = self.turn_rad.sin_cos();
+        let turn = |x: f64, y: f64| (c * x - s * y, s * x + c * y);
+        let (n2, e2) = turn(n, e);
+        row.lat = (self.lat_rad + n2 / rm).to_degrees();
+        row.lon = (self.lon_rad + e2 / rn).to_degrees();
+        (row.vn, row.ve) = turn(row.vn, row.ve);
+        row.heading = wrap_deg_360(row.heading + self.turn_rad.to_degrees());
+    }
+}
+
 /// One output epoch k. `correction` is x̂_{k|k}, the error estimate fed back at k (the
 /// forward error relative to `nav` is zero); `nav` is the corrected nominal state;
 /// `phi` is Φ from epoch k−1 to k (including a segment-start clone), `p_pred` P_{k|k−1}.
@@ -59,13 +95,19 @@ pub struct EpochRecord {
     pub p_post: Matrix,
     pub p_pred: Matrix,
     pub phi: Matrix,
+    /// The turn a reference at this epoch found hidden in an earlier IMU gap.
+    pub hidden_turn: Option<HiddenTurn>,
 }
 
 /// Entries of a packed symmetric N×N matrix (upper triangle, column by column).
 const PACKED: usize = N * (N + 1) / 2;
 
 /// Number of f64 in the binary form of a record (covariances packed symmetric).
-pub const RECORD_F64S: usize = 2 + 16 + N + 2 * PACKED + N * N;
+pub const RECORD_F64S: usize = 2 + 16 + N + 2 * PACKED + N * N + HIDDEN_TURN_F64S;
+
+/// Words of [`HiddenTurn`] at the end of a record: 1 and its five numbers, or six zeros
+/// (no NaN: snapshots carry records through JSON, which has none).
+const HIDDEN_TURN_F64S: usize = 6;
 
 /// Writes little-endian f64 words into a byte slice, in order.
 struct WordWriter<'a> {
@@ -122,6 +164,10 @@ impl EpochRecord {
         w.put_packed(&self.p_post);
         w.put_packed(&self.p_pred);
         w.put_all(self.phi.as_slice());
+        let t = self.hidden_turn;
+        w.put_all(&t.map_or([0.0; HIDDEN_TURN_F64S], |t| {
+            [1.0, t.t_gap_s, t.turn_rad, t.lat_rad, t.lon_rad, t.h_m]
+        }));
     }
 
     /// Inverse of [`EpochRecord::encode`]; `None` on a wrong length.
@@ -145,6 +191,14 @@ impl EpochRecord {
         let p_post = unpack(take(PACKED));
         let p_pred = unpack(take(PACKED));
         let phi = matrix_from_slice(take(N * N))?;
+        let t = take(HIDDEN_TURN_F64S);
+        let hidden_turn = (t[0] == 1.0).then(|| HiddenTurn {
+            t_gap_s: t[1],
+            turn_rad: t[2],
+            lat_rad: t[3],
+            lon_rad: t[4],
+            h_m: t[5],
+        });
         Some(Self {
             t_s: w[0],
             distance_m: w[1],
@@ -160,6 +214,7 @@ impl EpochRecord {
             p_post,
             p_pred,
             phi,
+            hidden_turn,
         })
     }
 

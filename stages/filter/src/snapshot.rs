@@ -42,6 +42,8 @@ pub struct EkfSnapshot {
     wheel_offsets: crate::wheel_offsets::WheelOffsets,
     #[serde(default)]
     pending_gaps: Vec<crate::ekf::GapPoint>,
+    #[serde(default)]
+    hidden_turn: Option<crate::record::HiddenTurn>,
     /// `config.imu_gap_periods`, which is no config key (set by the engine).
     #[serde(default = "default_gap_periods")]
     imu_gap_periods: f64,
@@ -81,6 +83,7 @@ impl Ekf {
             level: self.level,
             wheel_offsets: self.wheel_offsets.clone(),
             pending_gaps: self.pending_gaps.clone(),
+            hidden_turn: self.hidden_turn,
             imu_gap_periods: self.cfg.imu_gap_periods,
         }
     }
@@ -124,6 +127,7 @@ impl Ekf {
             level: s.level,
             wheel_offsets: s.wheel_offsets,
             pending_gaps: s.pending_gaps,
+            hidden_turn: s.hidden_turn,
             cfg: FilterConfig {
                 imu_gap_periods: s.imu_gap_periods,
                 ..s.config

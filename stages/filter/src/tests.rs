@@ -561,6 +561,24 @@ fn records_round_trip_exactly_through_bytes() {
     assert_eq!(bytes.len(), crate::record::RECORD_F64S * 8);
     assert_eq!(EpochRecord::decode(&bytes), Some(rec.clone()));
     assert_eq!(EpochRecord::decode(&bytes[1..]), None);
+    // A hidden turn rides at the end, and an encoded record's forward row ignores it.
+    let turned = EpochRecord {
+        hidden_turn: Some(crate::HiddenTurn {
+            t_gap_s: 99.5,
+            turn_rad: -0.7,
+            lat_rad: 0.8,
+            lon_rad: -1.3,
+            h_m: 81.0,
+        }),
+        ..rec.clone()
+    };
+    let mut turned_bytes = Vec::new();
+    turned.encode(&mut turned_bytes);
+    assert_eq!(EpochRecord::decode(&turned_bytes), Some(turned.clone()));
+    assert_eq!(
+        EpochRecord::encoded_trajectory_row(&turned_bytes),
+        EpochRecord::encoded_trajectory_row(&bytes)
+    );
     let row = rec.trajectory_row();
     assert!((row.std_n - rec.p_post[(0, 0)].sqrt()).abs() == 0.0);
     assert!((0.0..360.0).contains(&row.heading));
@@ -738,6 +756,9 @@ fn reference_encode(r: &EpochRecord) -> Vec<u8> {
     words.extend(packed(&r.p_post));
     words.extend(packed(&r.p_pred));
     words.extend(r.phi.iter());
+    words.extend(r.hidden_turn.map_or([0.0; 6], |t| {
+        [1.0, t.t_gap_s, t.turn_rad, t.lat_rad, t.lon_rad, t.h_m]
+    }));
     words.iter().flat_map(|w| w.to_le_bytes()).collect()
 }
 
@@ -1022,6 +1043,46 @@ fn step_to_epoch(ekf: &mut Ekf, nav: &mut NavState) {
 }
 
 #[test]
+fn a_hidden_turn_turns_a_row_about_its_pivot() {
+    let pivot = level_north(1.0);
+    let turn = crate::HiddenTurn {
+        t_gap_s: 0.0,
+        turn_rad: 90f64.to_radians(),
+        lat_rad: pivot.lat_rad,
+        lon_rad: pivot.lon_rad,
+        h_m: pivot.h_m,
+    };
+    // 100 m north of the pivot, heading north at 2 m/s: a right-angle turn to the east
+    // puts it 100 m east, heading east.
+    let rm = earth::meridian_radius_m(pivot.lat_rad);
+    let rn = earth::transverse_radius_m(pivot.lat_rad) * pivot.lat_rad.cos();
+    let mut row = pignav_core::runfolder::TrajectoryRow {
+        t: 10.0,
+        distance: 100.0,
+        lat: (pivot.lat_rad + 100.0 / rm).to_degrees(),
+        lon: pivot.lon_rad.to_degrees(),
+        h: pivot.h_m,
+        vn: 2.0,
+        ve: 0.0,
+        vd: 0.01,
+        roll: 1.0,
+        pitch: 2.0,
+        heading: 0.0,
+        std_n: 0.1,
+        std_e: 0.2,
+        std_d: 0.3,
+    };
+    turn.apply(&mut row);
+    let (n, e) = (
+        (row.lat.to_radians() - pivot.lat_rad) * rm,
+        (row.lon.to_radians() - pivot.lon_rad) * rn,
+    );
+    assert!(n.abs() < 0.01 && (e - 100.0).abs() < 0.01, "{n} {e}");
+    assert!(row.vn.abs() < 1e-12 && (row.ve - 2.0).abs() < 1e-12 && row.vd == 0.01);
+    assert!((row.heading - 90.0).abs() < 1e-9 && row.pitch == 2.0 && row.roll == 1.0);
+}
+
+#[test]
 fn a_turn_an_imu_gap_hid_is_found_at_the_next_reference() {
     // A 45° factory bend inside the gap: 400 m on, the AGM lies 306 m from the coast's
     // position, mostly across the track but 117 m along it, out of reach of any
@@ -1047,6 +1108,12 @@ fn a_turn_an_imu_gap_hid_is_found_at_the_next_reference() {
     assert!(off_m < 0.5, "{off_m} m from the reference");
     // The jump is process noise of this epoch for the smoother: P_{k|k−1} ≥ P_{k|k}.
     let rec = ekf.close_epoch(&fixed);
+    // The record tells the smoother which epochs to turn back, about where.
+    let t = rec.hidden_turn.expect("the record carries the turn");
+    assert!(
+        (t.turn_rad.to_degrees() - 45.0).abs() < 0.5 && (t.t_gap_s - 2.25).abs() < 0.02,
+        "{t:?}"
+    );
     assert!(rec.p_pred[(ATT + 2, ATT + 2)] >= rec.p_post[(ATT + 2, ATT + 2)]);
     assert!(rec.p_pred[(POS, POS)] > 100.0 * 100.0);
 }

@@ -114,6 +114,22 @@ fn decode_row(b: &[u8]) -> TrajectoryRow {
     TrajectoryRow::from_array(&v)
 }
 
+/// `row` turned back by a turn a later record (of `later`) found hidden in a gap the row
+/// follows (see [`pignav_filter::HiddenTurn`]). Fixed-lag mode can only mend the rows
+/// still in its window when the reference comes.
+fn turned_back<'a>(
+    mut row: TrajectoryRow,
+    later: impl IntoIterator<Item = &'a EpochRecord>,
+) -> TrajectoryRow {
+    let turn = later
+        .into_iter()
+        .find_map(|r| r.hidden_turn.filter(|t| row.t > t.t_gap_s && row.t < r.t_s));
+    if let Some(t) = turn {
+        t.apply(&mut row);
+    }
+    row
+}
+
 /// The smoothed trajectory row of a record.
 pub fn smoothed_row(rec: &EpochRecord, s: &Smoothed) -> TrajectoryRow {
     trajectory_row(&remove_error(&rec.nav, &s.delta), rec.distance_m, &s.cov)
@@ -325,8 +341,8 @@ impl Smoother {
             SmootherMode::FixedLag => {
                 self.gains.clear();
                 let recs: Vec<EpochRecord> = self.window.drain(..).collect();
-                for (rec, s) in recs.iter().zip(smooth_in_memory(&recs)) {
-                    out(smoothed_row(rec, &s));
+                for (i, (rec, s)) in recs.iter().zip(smooth_in_memory(&recs)).enumerate() {
+                    out(turned_back(smoothed_row(rec, &s), &recs[i + 1..]));
                     self.published += 1;
                 }
                 Ok(())
@@ -375,7 +391,7 @@ impl Smoother {
             let Some(rec) = self.window.pop_front() else {
                 break;
             };
-            out(smoothed_row(&rec, s));
+            out(turned_back(smoothed_row(&rec, s), &self.window));
             self.published += 1;
             self.gains.pop_front();
         }
@@ -409,11 +425,20 @@ impl Smoother {
             };
             let mut s = Smoothed::terminal(&next);
             rows.push(&encode_row(&smoothed_row(&next, &s)))?;
+            // Backward, a record that found a turn hidden in a gap is met before the
+            // epochs it turns.
+            let mut turn = next.hidden_turn;
             report(Phase::Backward);
             while let Some(b) = rd.next_record()? {
                 let rec = decode(b)?;
                 s = rts_step(&rec, &next, &s);
-                rows.push(&encode_row(&smoothed_row(&rec, &s)))?;
+                let mut row = smoothed_row(&rec, &s);
+                turn = turn.filter(|t| rec.t_s > t.t_gap_s);
+                if let Some(t) = &turn {
+                    t.apply(&mut row);
+                }
+                rows.push(&encode_row(&row))?;
+                turn = rec.hidden_turn.or(turn);
                 next = rec;
                 report(Phase::Backward);
             }

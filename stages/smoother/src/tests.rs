@@ -98,6 +98,7 @@ fn linear_run(epochs: usize, seed: u64) -> LinearRun {
             p_post: p,
             p_pred,
             phi: phi_prev,
+            hidden_turn: None,
         });
         run.nominal_post.push(nominal);
         run.hs.push(h);
@@ -195,6 +196,53 @@ fn full_mode_through_the_spill_file_equals_the_in_memory_pass() {
     drop(sm);
     // Spill files are removed with the smoother.
     assert_eq!(std::fs::read_dir(&dir).unwrap().count(), 0);
+}
+
+#[test]
+fn rows_between_a_gap_and_the_reference_that_found_its_turn_are_turned_back() {
+    let plain = linear_run(40, 3);
+    let turn = pignav_filter::HiddenTurn {
+        t_gap_s: 9.5,
+        turn_rad: 0.6,
+        lat_rad: 0.8,
+        lon_rad: -1.3001,
+        h_m: 50.0,
+    };
+    let mut turned = plain.records.clone();
+    turned[25].hidden_turn = Some(turn);
+    // Epochs 10..=24 follow the gap and precede the reference at 25.
+    let mut want = reference_rows(&plain.records);
+    for row in &mut want[10..25] {
+        turn.apply(row);
+    }
+    let full = SmootherConfig {
+        mode: SmootherMode::Full,
+        spill_dir: Some(tempfile_dir()),
+        read_block_records: 3,
+        ..Default::default()
+    };
+    assert_eq!(collect(&mut Smoother::new(full).unwrap(), &turned, None), want);
+    assert_ne!(
+        want[10],
+        reference_rows(&plain.records)[10],
+        "the turn moves the row"
+    );
+    // Fixed-lag mends what is still in its window when the reference comes: with a
+    // 20-epoch lag, epochs 6..=24 (all of the stretch); the RTS pass is the same.
+    let lagged = |records: &[EpochRecord]| {
+        let cfg = SmootherConfig {
+            mode: SmootherMode::FixedLag,
+            lag_s: 20.0,
+            publish_block_s: 0.0,
+            ..Default::default()
+        };
+        collect(&mut Smoother::new(cfg).unwrap(), records, None)
+    };
+    let (a, mut b) = (lagged(&turned), lagged(&plain.records));
+    for row in &mut b[10..25] {
+        turn.apply(row);
+    }
+    assert_eq!(a, b);
 }
 
 fn tempfile_dir() -> PathBuf {
