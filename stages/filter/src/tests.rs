@@ -174,12 +174,7 @@ fn idle(ekf: &mut Ekf, nav: &mut NavState, secs: f64) {
     let dt = 0.01;
     for _ in 0..(secs / dt).round() as usize {
         nav.t_s += dt;
-        let inc = ImuIncrement {
-            t_s: nav.t_s,
-            dt_s: dt,
-            dtheta_rad: Vector3::zeros(),
-            dv_mps: nav.c_bn.tr_mul(&Vector3::new(0.0, 0.0, -9.8)) * dt,
-        };
+        let inc = unaccelerated(nav, dt);
         ekf.predict(nav, &inc);
     }
 }
@@ -899,18 +894,24 @@ fn a_long_wait_for_the_next_odometer_sample_keeps_memory_bounded_and_the_sums_ex
     );
 }
 
+/// The increment over `dt_s` ending at `nav.t_s` of a body that neither turns nor
+/// accelerates: gravity's specific force only.
+fn unaccelerated(nav: &NavState, dt_s: f64) -> ImuIncrement {
+    ImuIncrement {
+        t_s: nav.t_s,
+        dt_s,
+        dtheta_rad: Vector3::zeros(),
+        dv_mps: nav.c_bn.tr_mul(&Vector3::new(0.0, 0.0, -9.8)) * dt_s,
+    }
+}
+
 /// 2 s of 100 Hz steps at `nav` (frozen, unaccelerated), epochs closed: the filter then
 /// knows the stream's nominal interval.
 fn run_steps(ekf: &mut Ekf, nav: &mut NavState, secs: f64) {
     let dt = 0.01;
     for _ in 0..(secs / dt).round() as usize {
         nav.t_s += dt;
-        let inc = ImuIncrement {
-            t_s: nav.t_s,
-            dt_s: dt,
-            dtheta_rad: Vector3::zeros(),
-            dv_mps: nav.c_bn.tr_mul(&Vector3::new(0.0, 0.0, -9.8)) * dt,
-        };
+        let inc = unaccelerated(nav, dt);
         if ekf.predict(nav, &inc) {
             let c = ekf.feedback();
             ekf.close_epoch(&nav.corrected(&c));
@@ -921,12 +922,7 @@ fn run_steps(ekf: &mut Ekf, nav: &mut NavState, secs: f64) {
 /// The step across a 10 s IMU gap at `nav` (the coast's increment).
 fn gap_step(ekf: &mut Ekf, nav: &mut NavState, gap_s: f64) -> bool {
     nav.t_s += gap_s;
-    let inc = ImuIncrement {
-        t_s: nav.t_s,
-        dt_s: gap_s,
-        dtheta_rad: Vector3::zeros(),
-        dv_mps: nav.c_bn.tr_mul(&Vector3::new(0.0, 0.0, -9.8)) * gap_s,
-    };
+    let inc = unaccelerated(nav, gap_s);
     ekf.predict(nav, &inc)
 }
 
@@ -980,12 +976,7 @@ fn cruise(ekf: &mut Ekf, nav: &mut NavState, secs: f64) {
         let rn = earth::transverse_radius_m(nav.lat_rad) + nav.h_m;
         nav.lat_rad += nav.v_ned_mps.x / rm * dt;
         nav.lon_rad += nav.v_ned_mps.y / (rn * nav.lat_rad.cos()) * dt;
-        let inc = ImuIncrement {
-            t_s: nav.t_s,
-            dt_s: dt,
-            dtheta_rad: Vector3::zeros(),
-            dv_mps: nav.c_bn.tr_mul(&Vector3::new(0.0, 0.0, -9.8)) * dt,
-        };
+        let inc = unaccelerated(nav, dt);
         if ekf.predict(nav, &inc) {
             ekf.update_nhc(nav);
             ekf.update_odometer(nav, nav.t_s, &[wheel_m]);
@@ -1030,12 +1021,7 @@ fn reference_after_a_hidden_turn(
 fn step_to_epoch(ekf: &mut Ekf, nav: &mut NavState) {
     loop {
         nav.t_s += 0.01;
-        let inc = ImuIncrement {
-            t_s: nav.t_s,
-            dt_s: 0.01,
-            dtheta_rad: Vector3::zeros(),
-            dv_mps: nav.c_bn.tr_mul(&Vector3::new(0.0, 0.0, -9.8)) * 0.01,
-        };
+        let inc = unaccelerated(nav, 0.01);
         if ekf.predict(nav, &inc) {
             return;
         }
