@@ -6,7 +6,7 @@
 mod common;
 
 use common::*;
-use pignav_core::runfolder::{read_all, FeatureOut, JunctionRow, TrajectoryRow};
+use pignav_core::runfolder::{read_all, FeatureOut, JunctionRow, JunctionTruth, TrajectoryRow};
 use std::path::Path;
 use std::time::Duration;
 
@@ -436,4 +436,57 @@ fn an_imu_with_turn_on_biases_run_toml_cannot_state_is_aligned_in_the_launcher()
     let c = counters(&threads);
     assert_eq!(counter(&c, "filter", "zaru_updates_rejected"), 0);
     assert_eq!(counter(&c, "filter", "nhc_updates_rejected"), 0);
+}
+
+#[test]
+fn an_imu_dropout_over_a_factory_bend_is_found_at_the_next_agm() {
+    // A recorder loses the IMU rows over a 90° factory bend (0.85 s at 1.4 m/s): the coast
+    // goes on straight, so the PIG is 90° off heading afterwards. The AGM 2 m past the
+    // gap cannot tell; the next, 98 m on, lies where a 90° turn at the gap puts it, and
+    // the filter takes it as that turn instead of refusing it and every AGM after.
+    let dir = tempfile::tempdir().unwrap();
+    let run = simulate(dir.path(), "e2e_hidden_bend.toml", 3);
+    let bends: Vec<JunctionTruth> = read_all(&run.join("junctions_truth.csv")).unwrap();
+    let bend = bends
+        .iter()
+        .find(|b| b.heading_change.abs() >= 60.0)
+        .expect("the scenario has a 90° bend");
+    let dropped = drop_rows(&run, "imu.csv", |t| {
+        (bend.t_start - 0.06..bend.t_end + 0.05).contains(&t)
+    });
+    assert!(dropped > 300, "{dropped} IMU rows dropped");
+    let out = dir.path().join("out");
+    run_ok(&run, &out, "processes", &["--quiet"], LIMIT);
+    assert_eq!(
+        counter(&counters(&out), "filter", "position_updates_reanchored"),
+        1
+    );
+    let score = std::process::Command::new(PIGNAV)
+        .args(["--quiet", "score", "--out"])
+        .arg(&out)
+        .arg("--truth")
+        .arg(&run)
+        .output()
+        .unwrap();
+    assert!(
+        score.status.success(),
+        "{}",
+        String::from_utf8_lossy(&score.stderr)
+    );
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("score.json")).unwrap()).unwrap();
+    let horizontal = |sol: &str, stat: &str| json[sol]["horizontal"][stat].as_f64().unwrap();
+    // In real time the stretch up to that AGM is 90° off (the turned 98 m: up to 140 m);
+    // smoothed it is turned back, within metres (2.1 m rms when written; unrecovered,
+    // everything after the bend was off by the 90°).
+    assert!(
+        horizontal("trajectory", "max") > 50.0,
+        "{}",
+        horizontal("trajectory", "max")
+    );
+    assert!(
+        horizontal("smoothed", "rms") < 5.0,
+        "{}",
+        horizontal("smoothed", "rms")
+    );
 }

@@ -298,6 +298,10 @@ pub struct Ekf {
 /// Most gaps remembered between two position references.
 pub(crate) const MAX_PENDING_GAPS: usize = 4;
 
+/// A reference applied at least this far (m, horizontally) past a gap clears it of a
+/// hidden turn.
+const GAP_CLEARED_BY_REFERENCE_M: f64 = 20.0;
+
 /// The nominal position at the end of an IMU gap.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub(crate) struct GapPoint {
@@ -1274,8 +1278,10 @@ impl Ekf {
             })
             .collect();
         self.count(&mut rep, &rows, |s| &mut s.position);
+        // After a coasted gap a refused reference is first tried as the turn the gap hid:
+        // a P scaled up to explain it instead takes part of the turn and leaves the rest.
         if rep.rows_used == 0
-            && (self.inflate_for(&rows) || self.reanchor_hidden_turn(nav, &rows, &meas_minus_nom))
+            && (self.reanchor_hidden_turn(nav, &rows, &meas_minus_nom, std_m) || self.inflate_for(&rows))
         {
             // The gate refused a surveyed reference: the covariance, not the marker, is
             // wrong. Applied after the inflation it counts as accepted.
@@ -1285,7 +1291,13 @@ impl Ekf {
             rep = again;
         }
         if rep.rows_used > 0 {
-            self.pending_gaps.clear();
+            // An applied reference far enough past a gap shows that no turn hid in it (one
+            // of 1° would have moved it by decimetres); a close one does not (the PIG had
+            // hardly left the bend), so that gap stays suspect.
+            self.pending_gaps.retain(|g| {
+                let l = Self::lever_from_gap(nav, g);
+                l.x.hypot(l.y) < GAP_CLEARED_BY_REFERENCE_M
+            });
         }
         rep
     }
@@ -1330,13 +1342,15 @@ impl Ekf {
     /// with σ = 1° + 10 % of α (booked in P_{k|k−1} like the lock-out recovery), the
     /// segment hold restarts from
     /// the turned heading, and the reference is applied on top. Refused (nothing kept)
-    /// when the distances differ by more than 10 % + 1 m, the turn is beyond
-    /// `imu_gap_hidden_turn_max_deg` or the gate still refuses.
+    /// when the lever is under 20 σ of the reference, the distances differ by more than
+    /// 10 % + 1 m, the turn is beyond `imu_gap_hidden_turn_max_deg` or the gate still
+    /// refuses.
     fn reanchor_hidden_turn(
         &mut self,
         nav: &NavState,
         rows: &[MeasRow],
         meas_minus_nom: &Vector3<f64>,
+        std_m: f64,
     ) -> bool {
         let max = self.cfg.imu_gap_hidden_turn_max_deg.to_radians();
         let horizontal = |v: &Vector3<f64>| Vector3::new(v.x, v.y, 0.0);
@@ -1347,7 +1361,9 @@ impl Ekf {
             let lever = Self::lever_from_gap(nav, g);
             let (a, b) = (horizontal(&lever), horizontal(&(lever + meas_minus_nom)));
             let mismatch = (b.norm() - a.norm()).abs();
-            if a.norm() < 10.0 || mismatch > 0.1 * a.norm() + 1.0 {
+            // A lever of 20 σ resolves the turn to 3°; a shorter one is left to the next
+            // reference (the gap stays pending).
+            if a.norm() < 20.0 * std_m || mismatch > 0.1 * a.norm() + 1.0 {
                 continue;
             }
             let alpha = (a.x * b.y - a.y * b.x).atan2(a.dot(&b));

@@ -34,7 +34,14 @@ pub fn rts_step(rec_k: &EpochRecord, rec_k1: &EpochRecord, next: &Smoothed) -> S
 }
 
 /// The smoother gain C_k = P_{k|k} Φᵀ P_{k+1|k}⁻¹ (depends on the two records only).
+/// Zero into a record that found a turn hidden in an IMU gap: that correction is not a
+/// linear error of the epochs before it, which the smoother turns back geometrically
+/// instead (`HiddenTurn`); through the gain the reference's residual update leaked 5° of
+/// heading into them on top of the turn.
 pub fn rts_gain(rec_k: &EpochRecord, rec_k1: &EpochRecord) -> Matrix {
+    if rec_k1.hidden_turn.is_some() {
+        return Matrix::zeros();
+    }
     let a = matmul(&rec_k1.phi, &rec_k.p_post); // Φ P_{k|k} = (P_{k|k} Φᵀ)ᵀ
                                                 // Cᵀ = P_{k+1|k}⁻¹ Φ P_{k|k}: solve rather than invert.
     solve_spd(&rec_k1.p_pred, &a).transpose()

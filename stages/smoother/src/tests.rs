@@ -210,8 +210,11 @@ fn rows_between_a_gap_and_the_reference_that_found_its_turn_are_turned_back() {
     };
     let mut turned = plain.records.clone();
     turned[25].hidden_turn = Some(turn);
-    // Epochs 10..=24 follow the gap and precede the reference at 25.
-    let mut want = reference_rows(&plain.records);
+    // Nothing is smoothed back across the reference that found the turn (the gain into it
+    // is zero): two stretches, each terminal at its end. Epochs 10..=24 follow the gap and
+    // precede that reference: turned back.
+    let mut want = reference_rows(&plain.records[..25]);
+    want.extend(reference_rows(&plain.records[25..]));
     for row in &mut want[10..25] {
         turn.apply(row);
     }
@@ -221,28 +224,25 @@ fn rows_between_a_gap_and_the_reference_that_found_its_turn_are_turned_back() {
         read_block_records: 3,
         ..Default::default()
     };
-    assert_eq!(collect(&mut Smoother::new(full).unwrap(), &turned, None), want);
+    let rows = collect(&mut Smoother::new(full).unwrap(), &turned, None);
+    assert_eq!(rows, want);
     assert_ne!(
         want[10],
         reference_rows(&plain.records)[10],
         "the turn moves the row"
     );
     // Fixed-lag mends what is still in its window when the reference comes: with a
-    // 20-epoch lag, epochs 6..=24 (all of the stretch); the RTS pass is the same.
-    let lagged = |records: &[EpochRecord]| {
-        let cfg = SmootherConfig {
-            mode: SmootherMode::FixedLag,
-            lag_s: 20.0,
-            publish_block_s: 0.0,
-            ..Default::default()
-        };
-        collect(&mut Smoother::new(cfg).unwrap(), records, None)
+    // 20-epoch lag, every row of the stretch, each then smoothed back from past the break
+    // like the full smoother's.
+    let cfg = SmootherConfig {
+        mode: SmootherMode::FixedLag,
+        lag_s: 20.0,
+        publish_block_s: 0.0,
+        fixed_lag_covariance: true,
+        ..Default::default()
     };
-    let (a, mut b) = (lagged(&turned), lagged(&plain.records));
-    for row in &mut b[10..25] {
-        turn.apply(row);
-    }
-    assert_eq!(a, b);
+    let lagged = collect(&mut Smoother::new(cfg).unwrap(), &turned, None);
+    assert_eq!(lagged[10..25], rows[10..25]);
 }
 
 fn tempfile_dir() -> PathBuf {
