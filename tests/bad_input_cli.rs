@@ -335,6 +335,20 @@ fn dropped_imu_samples_are_bridged_logged_and_counted() {
     c.logs("coasted (speed held, roll and turn extrapolated; 41 nominal intervals)");
 }
 
+#[test]
+fn an_imu_dropout_in_the_launcher_is_left_out_of_the_alignment() {
+    // 1 s of rows lost 2 s into the 8 s launcher: the increment across the hole is no
+    // integral over it, and taken as one it diluted gravity enough to fail the launcher
+    // as "not static".
+    let c = Case::new(|r| {
+        let mut l = lines(r, "imu.csv");
+        l.drain(801..1201);
+        write(r, "imu.csv", &l);
+    });
+    assert_recoveries(&c.succeeds(), &[("ingest", "imu_gaps", 1)]);
+    c.logs("in the launcher: left out of the alignment");
+}
+
 // Saturated samples are skipped by ingest (logged, and counted as `imu_saturated`) and the
 // next increment bridges them, so the mechanization never sees an implausible increment.
 

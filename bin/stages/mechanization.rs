@@ -83,6 +83,8 @@ pub struct MechanizationStage {
     align: StaticAlignment,
     align_end_s: Option<f64>,
     last_aligned_t_s: f64,
+    /// Launcher gaps already logged.
+    gaps_logged: u64,
     strapdown: Option<Strapdown>,
 }
 
@@ -95,9 +97,10 @@ impl MechanizationStage {
             start: ctx.run.config.start.clone(),
             config: ctx.config.mechanization.clone(),
             align_fraction: ctx.config.engine.align_fraction,
-            align: StaticAlignment::new(),
+            align: StaticAlignment::with_gap_periods(ctx.config.mechanization.imu_gap_periods),
             align_end_s: None,
             last_aligned_t_s: f64::NAN,
+            gaps_logged: 0,
             strapdown: None,
         }
     }
@@ -115,8 +118,16 @@ impl StageLogic for MechanizationStage {
                     let sd = match &mut self.strapdown {
                         Some(sd) => sd,
                         None if inc.t_s <= align_end => {
-                            self.align.push(&inc);
-                            self.noise.push(&inc);
+                            if self.align.push(&inc) {
+                                self.noise.push(&inc);
+                            } else if self.align.gaps_skipped() > self.gaps_logged {
+                                self.gaps_logged = self.align.gaps_skipped();
+                                tracing::warn!(
+                                    "IMU gap of {:.6} s after t={} in the launcher: left out of the alignment",
+                                    inc.dt_s,
+                                    inc.t_s - inc.dt_s
+                                );
+                            }
                             self.last_aligned_t_s = inc.t_s;
                             continue;
                         }

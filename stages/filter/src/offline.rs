@@ -123,10 +123,13 @@ fn last_odometer_t(run: &RunFolder) -> Result<Option<f64>, FilterError> {
 }
 
 /// Initial state and gyro bias from the launcher's static data.
-fn align(run: &RunFolder) -> Result<(pignav_mechanization::NavState, Vector3<f64>), FilterError> {
+fn align(
+    run: &RunFolder,
+    gap_periods: f64,
+) -> Result<(pignav_mechanization::NavState, Vector3<f64>), FilterError> {
     let mut imu = run.imu()?;
     let mut builder = IncrementBuilder::new(imu.form());
-    let mut align = StaticAlignment::new();
+    let mut align = StaticAlignment::with_gap_periods(gap_periods);
     let mut t_first = None;
     for rec in imu.by_ref() {
         let rec = rec?;
@@ -154,7 +157,7 @@ pub fn run_offline_streaming(
     sink: &mut dyn FnMut(EpochOutput<'_>) -> Result<(), FilterError>,
 ) -> Result<OfflineSummary, FilterError> {
     let rc = &run.config;
-    let (nav0, gyro_bias) = align(run)?;
+    let (nav0, gyro_bias) = align(run, cfg.imu_gap_periods)?;
     let t_static_end = nav0.t_s + rc.start.static_s;
     let sd_cfg = StrapdownConfig {
         imu_gap_periods: cfg.imu_gap_periods,

@@ -2,7 +2,7 @@
 //! `run.toml` `[start]`; emits the initial [`NavState`] (levelled from the mean specific
 //! force, heading surveyed, position from `[start]`, velocity zero).
 
-use crate::NavState;
+use crate::{GapDetector, NavState};
 use nalgebra::Vector3;
 use pignav_core::attitude::dcm_from_euler;
 use pignav_core::earth::{earth_rate_ned, normal_gravity};
@@ -34,13 +34,23 @@ pub enum AlignError {
 }
 
 /// Accumulates static increments; [`StaticAlignment::finish`] levels from their mean.
-#[derive(Debug, Clone, Default)]
+#[derive(Debug, Clone)]
 pub struct StaticAlignment {
     sum_dtheta_rad: Vector3<f64>,
     sum_dv_mps: Vector3<f64>,
     sum_dt_s: f64,
     accepted: u64,
     rejected: u64,
+    /// IMU gaps ([`GapDetector`], `gap_periods` nominal intervals) left out.
+    gaps: GapDetector,
+    gap_periods: f64,
+    gaps_skipped: u64,
+}
+
+impl Default for StaticAlignment {
+    fn default() -> Self {
+        Self::with_gap_periods(crate::gap::DEFAULT_GAP_PERIODS)
+    }
 }
 
 impl StaticAlignment {
@@ -48,25 +58,52 @@ impl StaticAlignment {
         Self::default()
     }
 
-    /// Adds one increment; a non-finite one or dt ≤ 0 is skipped and counted.
-    pub fn push(&mut self, inc: &ImuIncrement) {
+    /// With the mechanization's `imu_gap_periods`, so both call the same steps gaps.
+    pub fn with_gap_periods(gap_periods: f64) -> Self {
+        Self {
+            sum_dtheta_rad: Vector3::zeros(),
+            sum_dv_mps: Vector3::zeros(),
+            sum_dt_s: 0.0,
+            accepted: 0,
+            rejected: 0,
+            gaps: GapDetector::new(),
+            gap_periods,
+            gaps_skipped: 0,
+        }
+    }
+
+    /// Adds one increment and returns whether it was taken. A non-finite one or dt ≤ 0
+    /// is skipped and counted; so is an IMU gap, whose increment is no integral over it
+    /// (one sample's Δv over a 1 s hole read as 9.15 m/s² of gravity and failed the
+    /// launcher as "not static").
+    pub fn push(&mut self, inc: &ImuIncrement) -> bool {
         let ok = inc.dt_s.is_finite()
             && inc.dt_s > 0.0
             && inc.dtheta_rad.iter().all(|x| x.is_finite())
             && inc.dv_mps.iter().all(|x| x.is_finite());
         if !ok {
             self.rejected += 1;
-            return;
+            return false;
+        }
+        if self.gaps.observe(inc.dt_s, self.gap_periods) {
+            self.gaps_skipped += 1;
+            return false;
         }
         self.sum_dtheta_rad += inc.dtheta_rad;
         self.sum_dv_mps += inc.dv_mps;
         self.sum_dt_s += inc.dt_s;
         self.accepted += 1;
+        true
     }
 
-    /// Increments accumulated and skipped.
+    /// Increments accumulated and skipped (invalid ones).
     pub fn counts(&self) -> (u64, u64) {
         (self.accepted, self.rejected)
+    }
+
+    /// IMU gaps left out of the levelling.
+    pub fn gaps_skipped(&self) -> u64 {
+        self.gaps_skipped
     }
 
     /// Static time accumulated (s).
@@ -195,6 +232,32 @@ mod tests {
             assert_eq!(s.v_ned_mps, Vector3::zeros());
             assert_eq!(s.t_s, 60.0);
         }
+    }
+
+    #[test]
+    fn an_imu_gap_in_the_launcher_is_left_out() {
+        // 12 s of levelling with 1 s of rows lost after 10 s: the row after the hole holds
+        // one sample's Δθ, Δv over the whole second, 1/400 of gravity's.
+        let mut incs = static_increments(0.3, -0.2, 2.0, 4_800);
+        let hole = incs[4000..4400].iter().map(|i| i.dt_s).sum::<f64>();
+        incs[4400].dt_s += hole;
+        incs.drain(4000..4400);
+        let mut a = StaticAlignment::new();
+        let taken = incs.iter().filter(|inc| a.push(inc)).count();
+        assert_eq!((taken, a.gaps_skipped()), (incs.len() - 1, 1));
+        let s = a.finish(&start(), 60.0).unwrap();
+        let (r, p, _) = euler_from_dcm(&s.c_bn);
+        assert!((r - 0.3).abs() < 1e-9 && (p + 0.2).abs() < 1e-9, "{r} {p}");
+        // Taken as data, the gap row's dt dilutes gravity by 1 s in 12, beyond the 5 %
+        // tolerance: "not static" (the run.toml error pignav run used to stop with).
+        let mut blind = StaticAlignment::with_gap_periods(f64::INFINITY);
+        for inc in &incs {
+            blind.push(inc);
+        }
+        assert!(matches!(
+            blind.finish(&start(), 60.0),
+            Err(AlignError::NotStatic { .. })
+        ));
     }
 
     #[test]
