@@ -140,6 +140,7 @@ impl StageLogic for MechanizationStage {
                                         anyhow::anyhow!("{}: launcher alignment: {e}", self.start_file())
                                     })?;
                             let mut sd = Strapdown::new(nav0, self.config.clone());
+                            sd.continue_gap_detector(self.align.gap_detector().clone());
                             if let Some(b) = self.align.gyro_bias(&nav0) {
                                 sd.set_biases(b, Vector3::zeros());
                             }

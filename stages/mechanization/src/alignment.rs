@@ -106,6 +106,12 @@ impl StaticAlignment {
         self.gaps_skipped
     }
 
+    /// The gap rule as learnt in the launcher (its nominal interval), for the strapdown
+    /// that takes over ([`crate::Strapdown::continue_gap_detector`]).
+    pub fn gap_detector(&self) -> &GapDetector {
+        &self.gaps
+    }
+
     /// Static time accumulated (s).
     pub fn duration_s(&self) -> f64 {
         self.sum_dt_s

@@ -202,6 +202,14 @@ impl Strapdown {
         }
     }
 
+    /// Goes on with a gap rule learnt before this strapdown started (the launcher's), so
+    /// that a gap right at its start is one: with a fresh rule, 1.1 s lost across the end
+    /// of the levelling window was integrated as data and let gravity act alone (10 m
+    /// smoothed on pipeline-short).
+    pub fn continue_gap_detector(&mut self, gaps: GapDetector) {
+        self.gaps = gaps;
+    }
+
     pub fn state(&self) -> &NavState {
         &self.state
     }

@@ -295,3 +295,38 @@ fn a_turn_goes_on_decaying_through_a_gap_and_the_velocity_turns_with_the_axis() 
     );
     assert!((v.norm() - 2.0).abs() < 1e-6);
 }
+
+#[test]
+fn a_gap_right_at_the_start_is_known_by_the_launcher_s_interval() {
+    // The strapdown starts where the levelling ends; a gap across that boundary is its
+    // first step, before a fresh gap rule has seen an interval.
+    let gap = |sd: &mut Strapdown, g: &mut Generator<Turn>| {
+        let t0 = sd.state().t_s;
+        let mut last = g.next(DT_S);
+        for _ in 1..400 {
+            last = g.next(DT_S);
+        }
+        sd.step(&ImuIncrement {
+            dt_s: last.t_s - t0,
+            ..last
+        });
+    };
+    let mut launcher = pignav_mechanization::StaticAlignment::new();
+    let (mut g, mut g_fresh) = (straight_rolling(), straight_rolling());
+    for _ in 0..100 {
+        launcher.push(&g.next(DT_S));
+        g_fresh.next(DT_S);
+    }
+    let mut fresh = Strapdown::new(g.truth(), StrapdownConfig::default());
+    let mut seeded = fresh.clone();
+    seeded.continue_gap_detector(launcher.gap_detector().clone());
+    gap(&mut fresh, &mut g_fresh);
+    gap(&mut seeded, &mut g);
+    assert_eq!((seeded.stats().coasted_gaps, fresh.stats().coasted_gaps), (1, 0));
+    let truth = g.truth();
+    let (eh, ev) = position_error_m(seeded.state(), &truth);
+    assert!(eh < 1e-3 && ev < 1e-3, "coasted: {eh} / {ev} m");
+    // Integrated as data, gravity acted alone for the second.
+    let (_, ev_fresh) = position_error_m(fresh.state(), &truth);
+    assert!(ev_fresh > 1.0, "{ev_fresh} m");
+}
