@@ -2,10 +2,10 @@
 
 mod common;
 
-use common::{attitude_error_rad, position_error_m, Generator, Turn};
+use common::{attitude_error_rad, nav_bits, position_error_m, Generator, Turn};
 use nalgebra::Vector3;
 use pignav_core::imu::ImuIncrement;
-use pignav_mechanization::{NavState, Strapdown, StrapdownConfig, StrapdownSnapshot};
+use pignav_mechanization::{Strapdown, StrapdownConfig, StrapdownSnapshot};
 
 const DT_S: f64 = 0.0025;
 
@@ -101,18 +101,6 @@ fn navigation_resumes_after_a_gap() {
     assert_eq!(sd.stats().accepted, 4400);
 }
 
-fn bits(s: &NavState) -> Vec<u64> {
-    let mut v = vec![
-        s.t_s.to_bits(),
-        s.lat_rad.to_bits(),
-        s.lon_rad.to_bits(),
-        s.h_m.to_bits(),
-    ];
-    v.extend(s.v_ned_mps.iter().map(|x| x.to_bits()));
-    v.extend(s.c_bn.iter().map(|x| x.to_bits()));
-    v
-}
-
 #[test]
 fn increments_up_to_the_threshold_are_data_bit_for_bit() {
     // Two dropped samples (a 3-interval increment) and an increment of exactly 10
@@ -141,7 +129,7 @@ fn increments_up_to_the_threshold_are_data_bit_for_bit() {
         },
     );
     for inc in &stream {
-        assert_eq!(bits(a.step(inc)), bits(b.step(inc)));
+        assert_eq!(nav_bits(a.step(inc)), nav_bits(b.step(inc)));
     }
     assert_eq!(a.stats().coasted_gaps, 0);
     assert_eq!(a.stats().accepted, stream.len() as u64);
@@ -163,7 +151,7 @@ fn a_thawed_mechanization_knows_the_nominal_interval() {
         dtheta_rad: Vector3::zeros(),
         dv_mps: Vector3::zeros(),
     };
-    assert_eq!(bits(sd.step(&gap)), bits(thawed.step(&gap)));
+    assert_eq!(nav_bits(sd.step(&gap)), nav_bits(thawed.step(&gap)));
     assert_eq!(thawed.stats().coasted_gaps, 1);
     assert_eq!(sd.stats(), thawed.stats());
 }

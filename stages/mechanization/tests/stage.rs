@@ -2,7 +2,7 @@
 
 mod common;
 
-use common::{Bends, Generator};
+use common::{nav_bits, Bends, Generator};
 use nalgebra::Vector3;
 use pignav_core::attitude::dcm_from_rotation_vector;
 use pignav_core::imu::ImuIncrement;
@@ -20,18 +20,6 @@ fn generator() -> Generator<Bends> {
         period_s: 2.0,
     };
     Generator::new(b, 45f64.to_radians(), 0.5, 80.0)
-}
-
-fn bits(s: &NavState) -> Vec<u64> {
-    let mut v = vec![
-        s.t_s.to_bits(),
-        s.lat_rad.to_bits(),
-        s.lon_rad.to_bits(),
-        s.h_m.to_bits(),
-    ];
-    v.extend(s.v_ned_mps.iter().map(|x| x.to_bits()));
-    v.extend(s.c_bn.iter().map(|x| x.to_bits()));
-    v
 }
 
 #[test]
@@ -87,7 +75,7 @@ fn bad_increments_are_skipped_and_counted() {
         }, // 4000 m/s²
     ];
     for b in &bad {
-        assert_eq!(bits(sd.step(b)), bits(&before), "{b:?}");
+        assert_eq!(nav_bits(sd.step(b)), nav_bits(&before), "{b:?}");
     }
     let s = sd.stats();
     assert_eq!(
@@ -132,7 +120,7 @@ fn non_finite_correction_is_ignored() {
         velocity_error_ned_mps: Vector3::new(f64::NAN, 0.0, 0.0),
         ..Default::default()
     });
-    assert_eq!(bits(sd.state()), bits(&before));
+    assert_eq!(nav_bits(sd.state()), nav_bits(&before));
     assert_eq!(sd.stats().rejected_corrections, 1);
     assert_eq!(sd.gyro_bias_rad_s(), Vector3::zeros());
 }
@@ -244,8 +232,8 @@ fn freeze_thaw_continues_bit_identically() {
     assert_eq!(thawed.freeze(), snap);
     for _ in 0..2000 {
         let inc = g.next(DT_S);
-        let a = bits(sd.step(&inc));
-        let b = bits(thawed.step(&inc));
+        let a = nav_bits(sd.step(&inc));
+        let b = nav_bits(thawed.step(&inc));
         assert_eq!(a, b);
     }
     assert_eq!(sd.stats(), thawed.stats());

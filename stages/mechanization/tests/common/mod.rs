@@ -232,3 +232,16 @@ impl Motion for Bends {
         )
     }
 }
+
+/// Every number of a nav state as bits, for bit-identity checks.
+pub fn nav_bits(s: &NavState) -> Vec<u64> {
+    let mut v = vec![
+        s.t_s.to_bits(),
+        s.lat_rad.to_bits(),
+        s.lon_rad.to_bits(),
+        s.h_m.to_bits(),
+    ];
+    v.extend(s.v_ned_mps.iter().map(|x| x.to_bits()));
+    v.extend(s.c_bn.iter().map(|x| x.to_bits()));
+    v
+}
