@@ -92,10 +92,12 @@ fn a_run_writes_the_latency_summary_and_every_stage_reports_zero_loss() {
     assert_eq!(lines.next(), Some("stage,metric,count,p50,p90,p99,p99.9,max"));
     let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
     for st in STAGES {
-        for metric in ["service", "age"] {
+        // Every stage but the source (ingest) has an upstream hop.
+        let hop: &[&str] = if st == "ingest" { &[] } else { &["hop"] };
+        for metric in ["service", "age"].iter().chain(hop) {
             let row = rows
                 .iter()
-                .find(|f| f[0] == st && f[1] == metric)
+                .find(|f| f[0] == st && f[1] == *metric)
                 .unwrap_or_else(|| panic!("no {st},{metric} row in\n{summary}"));
             assert_eq!(row.len(), 8);
             let count: u64 = row[2].parse().unwrap();

@@ -1,8 +1,10 @@
 //! Per-stage latency: service time (start of handling a message → its outputs
-//! published) and age (now − `ingest_mono_ns` of the newest sample handled), recorded
-//! with hdrhistogram in ns, reported in µs.
+//! published), age (now − `ingest_mono_ns` of the newest sample handled) and hop (start
+//! of handling − when the upstream stage published the message: its wait in the queue,
+//! the wake-up and the merge, the figure the bare iceoryx2 chain reports per hop),
+//! recorded with hdrhistogram in ns, reported in µs.
 //!
-//! Files: `<stage>.hgrm` (service time) and `<stage>.age.hgrm` in HdrHistogram's
+//! Files: `<stage>.hgrm` (service time), `<stage>.age.hgrm` and `<stage>.hop.hgrm` in HdrHistogram's
 //! percentile-distribution text format, `<stage>.summary.csv` (one stage), and
 //! `summary.csv` = all stages plus `end_to_end,age` (the sink's age).
 
@@ -24,6 +26,8 @@ pub struct StageLatency {
     pub stage: String,
     pub service_ns: Histogram<u64>,
     pub age_ns: Histogram<u64>,
+    /// Upstream publish → start of handling, per data message (not feedback).
+    pub hop_ns: Histogram<u64>,
     /// Age of the end-of-run flush ([`crate::messages::FLAG_FINAL`]).
     pub final_age_ns: Histogram<u64>,
     /// Metrics a stage records on a thread of its own (the writer's disk side), by name.
@@ -51,6 +55,7 @@ impl StageLatency {
             stage: stage.to_string(),
             service_ns: new_hist(),
             age_ns: new_hist(),
+            hop_ns: new_hist(),
             final_age_ns: new_hist(),
             extra: Vec::new(),
         }
@@ -60,6 +65,9 @@ impl StageLatency {
     }
     pub fn record_age(&mut self, ns: u64) {
         self.age_ns.saturating_record(ns.clamp(1, MAX_NS));
+    }
+    pub fn record_hop(&mut self, ns: u64) {
+        self.hop_ns.saturating_record(ns.clamp(1, MAX_NS));
     }
     pub fn record_final_age(&mut self, ns: u64) {
         self.final_age_ns.saturating_record(ns.clamp(1, MAX_NS));
@@ -82,12 +90,13 @@ impl StageLatency {
         let mut rows = vec![
             SummaryRow::of(&self.stage, "service", &self.service_ns),
             SummaryRow::of(&self.stage, "age", &self.age_ns),
+            SummaryRow::of(&self.stage, "hop", &self.hop_ns),
             SummaryRow::of(&self.stage, "final_age", &self.final_age_ns),
         ];
         rows.extend(self.extra.iter().map(|(m, h)| SummaryRow::of(&self.stage, m, h)));
         rows
     }
-    /// Writes `<stage>.hgrm`, `<stage>.age.hgrm`, `<stage>.summary.csv` into `dir`.
+    /// Writes `<stage>.hgrm`, `<stage>.age.hgrm`, `<stage>.hop.hgrm`, `<stage>.summary.csv` into `dir`.
     pub fn write(&self, dir: &Path) -> std::io::Result<()> {
         std::fs::create_dir_all(dir)?;
         std::fs::write(
@@ -97,6 +106,10 @@ impl StageLatency {
         std::fs::write(
             dir.join(format!("{}.age.hgrm", self.stage)),
             percentile_distribution(&self.age_ns),
+        )?;
+        std::fs::write(
+            dir.join(format!("{}.hop.hgrm", self.stage)),
+            percentile_distribution(&self.hop_ns),
         )?;
         for (metric, h) in &self.extra {
             std::fs::write(
@@ -367,7 +380,8 @@ mod tests {
         assert!((fin.p50_us - 30_000.0).abs() <= 30.0, "{fin:?}");
         let text = std::fs::read_to_string(dir.path().join("summary.csv")).unwrap();
         assert!(text.starts_with("stage,metric,count,p50,p90,p99,p99.9,max\na,service,1000,"));
-        assert_eq!(text.lines().count(), 1 + 6 + 1);
+        // Per stage: service, age, hop, final_age; then end_to_end.
+        assert_eq!(text.lines().count(), 1 + 2 * 4 + 1);
         let hgrm = std::fs::read_to_string(dir.path().join("a.hgrm")).unwrap();
         assert!(hgrm.contains("Total count    =         1000"), "{hgrm}");
         let last_data = hgrm

@@ -46,12 +46,15 @@ pub struct Header {
     /// Monotonic clock (ns, [`mono_now_ns`]) when ingest read the newest sample this
     /// message derives from; `now - ingest_mono_ns` is the message's age.
     pub ingest_mono_ns: u64,
+    /// Monotonic clock (ns) when the stage loop published this message (set on publish);
+    /// the consumer's `hop` latency is from here to the start of its handling.
+    pub sent_mono_ns: u64,
     /// Application-defined sub-kind (free for the producing stage).
     pub kind: u32,
     /// [`FLAG_EOS`] | [`FLAG_WATERMARK`] | [`FLAG_FINAL`] | [`FLAG_CLOSES_EPOCH`].
     pub flags: u32,
 }
-const _: () = assert!(size_of::<Header>() == 40);
+const _: () = assert!(size_of::<Header>() == 48);
 
 impl Header {
     pub fn new(epoch: u64, origin_t_s: f64, ingest_mono_ns: u64) -> Self {
@@ -60,6 +63,7 @@ impl Header {
             epoch,
             origin_t_s,
             ingest_mono_ns,
+            sent_mono_ns: 0,
             kind: 0,
             flags: 0,
         }
@@ -148,7 +152,7 @@ pub struct ImuBatch {
     pub _pad: u32,
     pub samples: [ImuSampleWire; IMU_BATCH],
 }
-const _: () = assert!(size_of::<ImuBatch>() == 40 + 8 + 64 * IMU_BATCH);
+const _: () = assert!(size_of::<ImuBatch>() == size_of::<Header>() + 8 + 64 * IMU_BATCH);
 
 // ---------------------------------------------------------------------------------------
 // Odometer
@@ -177,7 +181,7 @@ pub struct OdometerBatch {
     pub wheels: u32,
     pub samples: [OdometerSampleWire; ODOMETER_BATCH],
 }
-const _: () = assert!(size_of::<OdometerBatch>() == 48 + 72 * ODOMETER_BATCH);
+const _: () = assert!(size_of::<OdometerBatch>() == size_of::<Header>() + 8 + 72 * ODOMETER_BATCH);
 
 impl From<&OdometerRecord> for OdometerSampleWire {
     fn from(r: &OdometerRecord) -> Self {
@@ -216,7 +220,7 @@ pub struct AgmWire {
     pub lon_deg: f64,
     pub h_m: f64,
 }
-const _: () = assert!(size_of::<AgmWire>() == 40 + 32 + 8 + 32);
+const _: () = assert!(size_of::<AgmWire>() == size_of::<Header>() + 32 + 8 + 32);
 
 impl AgmWire {
     /// Fails when the id does not fit in [`AGM_ID_LEN`] bytes.
@@ -328,7 +332,7 @@ pub struct NavStateBatch {
     pub _pad: u32,
     pub states: [NavStateWire; NAV_BATCH],
 }
-const _: () = assert!(size_of::<NavStateBatch>() == 48 + 176 * NAV_BATCH);
+const _: () = assert!(size_of::<NavStateBatch>() == size_of::<Header>() + 8 + 176 * NAV_BATCH);
 
 // ---------------------------------------------------------------------------------------
 // Junction detector output
@@ -351,7 +355,7 @@ pub struct JunctionWire {
     pub junction_kind: u32,
     pub _pad: u32,
 }
-const _: () = assert!(size_of::<JunctionWire>() == 40 + 56);
+const _: () = assert!(size_of::<JunctionWire>() == size_of::<Header>() + 56);
 
 /// Progress-only message for a stream that needs no payload type of its own.
 #[repr(C)]
@@ -360,7 +364,7 @@ const _: () = assert!(size_of::<JunctionWire>() == 40 + 56);
 pub struct Watermark {
     pub header: Header,
 }
-const _: () = assert!(size_of::<Watermark>() == 40);
+const _: () = assert!(size_of::<Watermark>() == size_of::<Header>());
 
 // ---------------------------------------------------------------------------------------
 // Feedback: filter → mechanization
@@ -382,7 +386,7 @@ pub struct CorrectionWire {
     pub gyro_bias_delta_rad_s: [f64; 3],
     pub accel_bias_delta_mps2: [f64; 3],
 }
-const _: () = assert!(size_of::<CorrectionWire>() == 40 + 8 + 15 * 8);
+const _: () = assert!(size_of::<CorrectionWire>() == size_of::<Header>() + 8 + 15 * 8);
 
 impl CorrectionWire {
     pub fn new(header: Header, apply_epoch: u64, c: &NavCorrection) -> Self {
@@ -427,7 +431,7 @@ pub struct LatencyWire {
     pub p999_us: f64,
     pub max_us: f64,
 }
-const _: () = assert!(size_of::<LatencyWire>() == 40 + 8 + 8 + 40);
+const _: () = assert!(size_of::<LatencyWire>() == size_of::<Header>() + 8 + 8 + 40);
 
 // ---------------------------------------------------------------------------------------
 // Filter → smoother: one filter epoch (its smoother record, binary) or a junction.
@@ -458,7 +462,7 @@ pub struct RecordWire {
     pub _pad: u32,
     pub bytes: [u8; RECORD_BYTES],
 }
-const _: () = assert!(size_of::<RecordWire>() == 48 + RECORD_BYTES);
+const _: () = assert!(size_of::<RecordWire>() == size_of::<Header>() + 8 + RECORD_BYTES);
 
 impl RecordWire {
     /// A record of `kind` holding `bytes`; an error when they do not fit.
@@ -519,7 +523,7 @@ pub struct RowBatch {
     pub _pad: u32,
     pub rows: [RowWire; ROW_BATCH],
 }
-const _: () = assert!(size_of::<RowBatch>() == 48 + 120 * ROW_BATCH);
+const _: () = assert!(size_of::<RowBatch>() == size_of::<Header>() + 8 + 120 * ROW_BATCH);
 
 impl RowBatch {
     pub fn empty(header: Header) -> Self {

@@ -188,6 +188,7 @@ impl Outputs<'_> {
         h.seq = self.next_seq[port];
         self.next_seq[port] += 1;
         let ingest = h.ingest_mono_ns;
+        h.sent_mono_ns = mono_now_ns();
         self.ports[port].publish(&m)?;
         if self.record_age_on_send && ingest != 0 {
             self.latency.record_age(mono_now_ns().saturating_sub(ingest));
@@ -680,6 +681,11 @@ fn deliver(
 ) -> anyhow::Result<()> {
     let t0 = mono_now_ns();
     let is_final = m.header().flags & FLAG_FINAL != 0;
+    let sent = m.header().sent_mono_ns;
+    // Like the age: feedback waits D epochs by design, the end-of-run flush is no hop.
+    if sent != 0 && !is_final && lp.ins[i].input.feedback_delay_epochs.is_none() {
+        out.latency.record_hop(t0.saturating_sub(sent));
+    }
     out.final_flag = if is_final { FLAG_FINAL } else { 0 };
     logic.on_message(i, m, out)?;
     out.final_flag = 0;
@@ -704,7 +710,7 @@ mod tests {
     use super::*;
     use crate::messages::{CorrectionWire, Watermark, FLAG_WATERMARK};
     use crate::spec::Topology;
-    use crate::transport::chan::ChanSubscriber;
+    use crate::transport::chan::{ChanPublisher, ChanSubscriber};
     use crossbeam_channel::{bounded, Sender};
 
     const TOPO: &str = r#"
@@ -1029,6 +1035,112 @@ inputs = [{ from = "m.z" }]
         assert_eq!(
             e,
             "stage 'm': input 'a.x': message (epoch 1, t 1) after (epoch 2, t 2): stream must not go back"
+        );
+    }
+
+    /// Sends four messages of epoch 0 at once.
+    struct Burst;
+    impl StageLogic for Burst {
+        fn on_message(&mut self, _: usize, _: &Message, _: &mut Outputs<'_>) -> anyhow::Result<()> {
+            Ok(())
+        }
+        fn produce(&mut self, out: &mut Outputs<'_>) -> anyhow::Result<bool> {
+            for t in 0..4 {
+                out.send(
+                    0,
+                    Watermark {
+                        header: Header::new(0, t as f64, 0),
+                    },
+                )?;
+            }
+            Ok(false)
+        }
+    }
+    /// Takes `busy` over each message.
+    struct Slow {
+        busy: Duration,
+    }
+    impl StageLogic for Slow {
+        fn on_message(&mut self, _: usize, _: &Message, _: &mut Outputs<'_>) -> anyhow::Result<()> {
+            std::thread::sleep(self.busy);
+            Ok(())
+        }
+    }
+
+    #[test]
+    fn the_hop_runs_from_the_upstream_publish_to_the_start_of_handling() {
+        let topo = Topology::parse(TOPO, "t.toml").unwrap();
+        let stop = StopFlag::new();
+        let cfg = LoopConfig {
+            idle_tick: Duration::from_millis(10),
+            stop: stop.clone(),
+        };
+        // Stage a publishes a burst; the loop stamps each message as it publishes it.
+        let (tx, rx) = bounded::<Message>(64);
+        let (fb_tx, _fb_rx) = bounded::<Message>(64);
+        let pubs: Vec<Box<dyn Publisher<Message>>> = vec![
+            Box::new(ChanPublisher::new("x".into(), vec![tx], stop.clone())),
+            Box::new(ChanPublisher::new("fb".into(), vec![fb_tx], stop.clone())),
+        ];
+        let before = mono_now_ns();
+        let mut lat_a = StageLatency::new("a");
+        run_stage(
+            topo.stage("a").unwrap(),
+            &mut Burst,
+            vec![],
+            pubs,
+            &mut lat_a,
+            &cfg,
+        )
+        .unwrap();
+        let after = mono_now_ns();
+        let sent: Vec<Message> = rx.try_iter().collect();
+        let data: Vec<&Message> = sent
+            .iter()
+            .filter(|m| !m.header().is_watermark() && !m.header().is_eos())
+            .collect();
+        assert_eq!(data.len(), 4);
+        for m in sent.iter().filter(|m| !m.header().is_eos()) {
+            let t = m.header().sent_mono_ns;
+            assert!(before <= t && t <= after, "stamp {t} outside [{before}, {after}]");
+        }
+        assert_eq!(lat_a.hop_ns.len(), 0, "a source has no upstream");
+        // Stage m takes 3 ms per message, so the k-th of the burst waits for the k before it.
+        let (x_tx, x_rx) = bounded::<Message>(64);
+        feed(&x_tx, sent.clone());
+        let ended = |eos: Message| {
+            let (t, r) = bounded::<Message>(1);
+            t.send(eos).unwrap();
+            r
+        };
+        let (y_rx, f_rx) = (ended(wm(0, 0, 0.0, FLAG_EOS)), ended(fb(0, 0, FLAG_EOS)));
+        let subs: Vec<Box<dyn Subscriber<Message>>> = [x_rx, y_rx, f_rx]
+            .into_iter()
+            .enumerate()
+            .map(|(i, rx)| {
+                Box::new(ChanSubscriber::new(format!("in{i}"), rx, stop.clone()))
+                    as Box<dyn Subscriber<Message>>
+            })
+            .collect();
+        let busy = Duration::from_millis(3);
+        let mut lat_m = StageLatency::new("m");
+        let rep = run_stage(
+            topo.stage("m").unwrap(),
+            &mut Slow { busy },
+            subs,
+            vec![],
+            &mut lat_m,
+            &cfg,
+        )
+        .unwrap();
+        assert_eq!(rep.handled[0], data.len() as u64);
+        // One hop per data message: no end-of-stream or epoch-close marker counts.
+        assert_eq!(lat_m.hop_ns.len(), data.len() as u64);
+        let waited_ns = busy.as_nanos() as u64 * (data.len() as u64 - 1);
+        assert!(
+            lat_m.hop_ns.max() >= waited_ns,
+            "last hop {} ns < {waited_ns} ns spent on the messages before it",
+            lat_m.hop_ns.max()
         );
     }
 
