@@ -182,6 +182,10 @@ pub fn run(args: &RunArgs, quiet: bool) -> Result<()> {
     crate::operator::check_live(p.live)?;
     let topo = topology(p)?;
     let ctx = context(p, &topo)?;
+    // Once here, not in every stage process that opens the folder too.
+    for key in &ctx.run.unknown_keys {
+        tracing::warn!("{key}");
+    }
     // Before any stage starts: stage threads and processes inherit the CPU set.
     pin_to_cpus(&ctx.config.engine.cpus).context("pignav.toml: field 'engine.cpus'")?;
     std::fs::create_dir_all(&p.out).with_context(|| format!("{}: cannot create", p.out.display()))?;

@@ -310,6 +310,47 @@ fn run_toml_latitude_out_of_range() {
 // ---- recoveries: logged and counted --------------------------------------------------
 
 #[test]
+fn a_recorders_own_run_toml_keys_are_named_and_ignored() {
+    let plain = Case::new(|_| {});
+    let mut lines = (0, 0, 0);
+    let c = Case::new(|r| {
+        lines.0 = edit_toml(
+            r,
+            "format_version = 1\n",
+            "format_version = 1\noperator = \"ACME Pigging\"\n",
+        ) + 1;
+        lines.1 = edit_toml(r, "[imu]\n", "[imu]\nmodel = \"STIM300\"\n") + 1;
+        let mut text = std::fs::read_to_string(r.join("run.toml")).unwrap();
+        lines.2 = text.lines().count() + 2;
+        text.push_str("\n[daq]\nfirmware = \"2.1\"\n");
+        std::fs::write(r.join("run.toml"), text).unwrap();
+    });
+    c.succeeds();
+    let note = |line: usize, key: &str| {
+        format!(
+            "{}:{line}: field '{key}': not a key of run.toml format_version 1; ignored",
+            c.p("run.toml")
+        )
+    };
+    c.logs(&note(lines.0, "operator"));
+    c.logs(&note(lines.1, "imu.model"));
+    c.logs(&note(lines.2, "daq"));
+    assert_eq!(
+        c.r.stderr.matches("not a key of run.toml").count(),
+        3,
+        "{}",
+        c.r.stderr
+    );
+    for f in ["trajectory.csv", "smoothed.csv"] {
+        let read = |o: &Path| std::fs::read(o.join(f)).unwrap();
+        assert!(
+            read(&c.out) == read(&plain.out),
+            "{f} differs from the plain folder's"
+        );
+    }
+}
+
+#[test]
 fn dropped_imu_samples_are_bridged_logged_and_counted() {
     let c = Case::new(|r| {
         let mut l = lines(r, "imu.csv");

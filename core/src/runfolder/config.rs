@@ -40,7 +40,6 @@ joint_length_m = 12.2
 pub const FORMAT_VERSION: u32 = 1;
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
 pub struct RunConfig {
     pub format_version: u32,
     pub start: StartConfig,
@@ -56,7 +55,6 @@ pub struct RunConfig {
 
 /// Launcher: position and the surveyed direction of the first pipe segment.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
 pub struct StartConfig {
     pub lat: f64,
     pub lon: f64,
@@ -71,7 +69,6 @@ pub struct StartConfig {
 
 /// Receiver position, a final coordinate update.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
 pub struct EndConfig {
     pub lat: f64,
     pub lon: f64,
@@ -83,7 +80,6 @@ pub struct EndConfig {
 
 /// IMU 1-sigma specs as a datasheet gives them.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
 pub struct ImuSpec {
     /// deg/sqrt(h)
     pub gyro_arw: f64,
@@ -100,7 +96,6 @@ pub struct ImuSpec {
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
 pub struct OdometerSpec {
     /// relative, 1 sigma
     pub scale_std: f64,
@@ -109,19 +104,61 @@ pub struct OdometerSpec {
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
 pub struct AgmSpec {
     /// m, 1 sigma, DGPS survey of the markers
     pub position_std: f64,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
 pub struct PipeSpec {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub outer_diameter_m: Option<f64>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub joint_length_m: Option<f64>,
+}
+
+/// The known key (from [`FORMATS_EXAMPLE`], which has every key) of the same table that
+/// `key` is a typo of: at most 2 edits (a transposition counts 1) for names of 6 or more
+/// characters, 1 for shorter ones, so `joint_length` and `heading_sd` are caught while a
+/// recorder's `model` or `lat_std` is not.
+fn misspelt_key(key: &str) -> Option<String> {
+    let (table, leaf) = key.rsplit_once('.').unwrap_or(("", key));
+    let example: toml::Table = toml::from_str(FORMATS_EXAMPLE).ok()?;
+    let known: Vec<&String> = if table.is_empty() {
+        example.keys().collect()
+    } else {
+        example.get(table)?.as_table()?.keys().collect()
+    };
+    let max_edits = if leaf.len() >= 6 { 2 } else { 1 };
+    known
+        .into_iter()
+        .filter(|k| strsim::osa_distance(k, leaf) <= max_edits)
+        .min_by_key(|k| strsim::osa_distance(k, leaf))
+        .map(|k| {
+            if table.is_empty() {
+                k.clone()
+            } else {
+                format!("{table}.{k}")
+            }
+        })
+}
+
+/// `table.key` of an ignored key as run.toml spells it (serde_ignored marks the optional
+/// tables with a `?` step that TOML does not have).
+fn dotted_key(path: &serde_ignored::Path<'_>) -> String {
+    use serde_ignored::Path;
+    let join = |parent: &Path<'_>, step: String| match dotted_key(parent) {
+        p if p.is_empty() => step,
+        p => format!("{p}.{step}"),
+    };
+    match path {
+        Path::Root => String::new(),
+        Path::Map { parent, key } => join(parent, key.clone()),
+        Path::Seq { parent, index } => join(parent, index.to_string()),
+        Path::Some { parent } | Path::NewtypeStruct { parent } | Path::NewtypeVariant { parent } => {
+            dotted_key(parent)
+        }
+    }
 }
 
 impl ImuSpec {
@@ -146,19 +183,51 @@ impl ImuSpec {
 impl RunConfig {
     /// Reads and validates `run.toml`.
     pub fn read(path: &Path) -> Result<Self, InputError> {
+        Self::read_with_unknown_keys(path).map(|(cfg, _)| cfg)
+    }
+
+    /// [`RunConfig::read`] with the keys it ignored ([`RunConfig::parse_with_unknown_keys`]).
+    pub fn read_with_unknown_keys(path: &Path) -> Result<(Self, Vec<InputError>), InputError> {
         let text =
             std::fs::read_to_string(path).map_err(|e| InputError::file(path, format!("cannot read: {e}")))?;
-        Self::parse(path, &text)
+        Self::parse_with_unknown_keys(path, &text)
     }
 
     /// Parses and validates `run.toml` text; `path` is used in errors.
     pub fn parse(path: &Path, text: &str) -> Result<Self, InputError> {
-        let cfg: RunConfig = toml::from_str(text).map_err(|e| {
-            let line = e.span().map(|s| line_of_offset(text, s.start));
-            InputError::new(path, line, None, e.message().replace('\n', " "))
-        })?;
+        Self::parse_with_unknown_keys(path, text).map(|(cfg, _)| cfg)
+    }
+
+    /// [`RunConfig::parse`], plus the keys this format version does not know, each as a
+    /// note naming its line. A recorder's own metadata (an operator, a line name, a
+    /// `[daq]` table) must not stop a run: the caller logs the notes. A key within a
+    /// typo of a known one ([`misspelt_key`]) is an error naming the key it resembles,
+    /// since ignoring it would drop what the file meant to say; a misspelt required key is
+    /// an error anyway (missing).
+    pub fn parse_with_unknown_keys(path: &Path, text: &str) -> Result<(Self, Vec<InputError>), InputError> {
+        let mut unknown = Vec::new();
+        let de = toml::Deserializer::new(text);
+        let cfg: RunConfig =
+            serde_ignored::deserialize(de, |key| unknown.push(dotted_key(&key))).map_err(|e| {
+                let line = e.span().map(|s| line_of_offset(text, s.start));
+                InputError::new(path, line, None, e.message().replace('\n', " "))
+            })?;
         cfg.validate(path, text)?;
-        Ok(cfg)
+        for key in &unknown {
+            if let Some(known) = misspelt_key(key) {
+                let msg =
+                    format!("not a key of run.toml format_version {FORMAT_VERSION}; did you mean '{known}'?");
+                return Err(InputError::new(path, line_of_key(text, key), Some(key), msg));
+            }
+        }
+        let notes = unknown
+            .iter()
+            .map(|key| {
+                let msg = format!("not a key of run.toml format_version {FORMAT_VERSION}; ignored");
+                InputError::new(path, line_of_key(text, key), Some(key), msg)
+            })
+            .collect();
+        Ok((cfg, notes))
     }
 
     /// Writes `run.toml`.
@@ -288,6 +357,47 @@ mod tests {
             e.to_string(),
             "run.toml:15: field 'imu.gyro_arw': must be positive, got -0.3"
         );
+    }
+
+    #[test]
+    fn unknown_keys_are_ignored_and_named_with_their_line() {
+        let p = Path::new("run.toml");
+        let extra = GOOD
+            .replace("format_version = 1\n", "format_version = 1\nline_name = \"L7\"\n")
+            .replace("[pipe]\n", "[pipe]\nmaterial = \"X52\"\n")
+            .replace("t = 1234.5\n", "t = 1234.5\ntime_zone = \"UTC\"\n")
+            + "[daq]\nbox = \"D9\"\nchannels = [1, 2]\n";
+        let (cfg, notes) = RunConfig::parse_with_unknown_keys(p, &extra).unwrap();
+        assert_eq!(
+            cfg,
+            RunConfig::parse(p, GOOD).unwrap(),
+            "the known keys read the same"
+        );
+        let shown: Vec<String> = notes.iter().map(|n| n.to_string()).collect();
+        let note = |line: u32, key: &str| {
+            format!("run.toml:{line}: field '{key}': not a key of run.toml format_version 1; ignored")
+        };
+        assert_eq!(
+            shown,
+            [
+                note(2, "line_name"),
+                note(15, "end.time_zone"),
+                note(29, "pipe.material"),
+                note(32, "daq")
+            ]
+        );
+        // A misspelt required key is not ignored into a default: it is missing.
+        let e = RunConfig::parse(p, &GOOD.replace("heading_std", "heading_sd")).unwrap_err();
+        assert_eq!(e.to_string(), "run.toml:2: missing field `heading_std`");
+        // Nor is a misspelt optional one: it resembles a known key of its table.
+        let e = RunConfig::parse(p, &GOOD.replace("joint_length_m", "joint_lenght_m")).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "run.toml:28: field 'pipe.joint_lenght_m': not a key of run.toml format_version 1; \
+             did you mean 'pipe.joint_length_m'?"
+        );
+        let e = RunConfig::parse(p, &GOOD.replace("[end]\n", "[end]\nx = 1\n")).unwrap_err();
+        assert!(e.to_string().ends_with("did you mean 'end.h'?"), "{e}");
     }
 
     #[test]

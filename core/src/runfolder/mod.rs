@@ -53,6 +53,9 @@ pub mod names {
 pub struct RunFolder {
     pub dir: PathBuf,
     pub config: RunConfig,
+    /// Keys of `run.toml` this format version does not know, ignored
+    /// ([`RunConfig::parse_with_unknown_keys`]); `pignav run` logs them once.
+    pub unknown_keys: Vec<crate::InputError>,
 }
 
 impl RunFolder {
@@ -62,7 +65,7 @@ impl RunFolder {
         if !dir.is_dir() {
             return Err(crate::InputError::file(dir, "run folder does not exist"));
         }
-        let config = RunConfig::read(&dir.join(names::RUN_TOML))?;
+        let (config, unknown_keys) = RunConfig::read_with_unknown_keys(&dir.join(names::RUN_TOML))?;
         for required in [names::IMU, names::ODOMETER] {
             let p = dir.join(required);
             if !p.is_file() {
@@ -80,6 +83,7 @@ impl RunFolder {
         Ok(Self {
             dir: dir.to_path_buf(),
             config,
+            unknown_keys,
         })
     }
 
