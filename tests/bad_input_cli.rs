@@ -252,6 +252,18 @@ fn malformed_agm() {
 }
 
 #[test]
+fn malformed_features_stop_the_run_before_it_is_processed() {
+    let rows = ["distance,id,kind,clock", "10.0,F1,weld,", "12x,F2,dent,3:00"].map(String::from);
+    let c = Case::new(|r| write(r, "features.csv", &rows));
+    c.fails_with(&format!(
+        "error: stage 'writer': {}:3: field 'distance': not a number: '12x'",
+        c.p("features.csv")
+    ));
+    // At the writer's start, not after the whole run: no result file was begun.
+    assert!(!c.out.join("trajectory.csv").exists() && !c.out.join("trajectory.csv.partial").exists());
+}
+
+#[test]
 fn imu_file_with_header_only() {
     let c = Case::new(|r| write(r, "imu.csv", &lines(r, "imu.csv")[..1]));
     c.fails_with(&format!(

@@ -9,7 +9,7 @@ use crate::operator::{p99_ms, StatusPublisher, WriterStatus, WRITER_STATUS};
 use anyhow::{Context, Result};
 use crossbeam_channel::{Receiver, Sender, TryRecvError};
 use hdrhistogram::Histogram;
-use pignav_core::runfolder::{names, write_csv, JunctionRow, RunFolder, TrajectoryRow};
+use pignav_core::runfolder::{names, write_csv, FeatureRecord, JunctionRow, RunFolder, TrajectoryRow};
 use pignav_topology::latency;
 use pignav_topology::messages::{mono_now_ns, row_kind, RowWire, FLAG_FINAL};
 use pignav_topology::{Message, Outputs, StageLogic};
@@ -25,6 +25,9 @@ pub struct WriterStage {
     config: WriterConfig,
     disk: DiskSide,
     status: Option<Status>,
+    /// The run's findings, read when the stage starts so that a bad `features.csv` stops
+    /// the run at once, not after it has been processed.
+    features: Vec<FeatureRecord>,
     /// Findings outside the distance the track covers, extrapolated from its ends.
     features_extrapolated: u64,
 }
@@ -241,6 +244,7 @@ impl Status {
 
 impl WriterStage {
     pub fn new(ctx: &StageContext) -> Result<Self> {
+        let features = ctx.run.features()?;
         let config = ctx.config.writer.clone();
         let files = ResultWriter::create(&ctx.out, ctx.smoother != crate::SmootherMode::None)
             .with_context(|| format!("{}: cannot create the result folder", ctx.out.display()))?;
@@ -272,6 +276,7 @@ impl WriterStage {
             config,
             disk,
             status,
+            features,
             features_extrapolated: 0,
         })
     }
@@ -288,9 +293,8 @@ impl WriterStage {
         out.add_latency("disk_age", &age_ns);
         files.finish()?;
         let track = best_track(&self.out);
-        let features = self.run.features()?;
         let (positioned, extrapolated) =
-            position_features(&features, &self.run.path(names::ODOMETER), &track)?;
+            position_features(&self.features, &self.run.path(names::ODOMETER), &track)?;
         self.features_extrapolated = extrapolated as u64;
         write_csv(&self.out.join(names::FEATURES_OUT), &positioned)?;
         let centreline = self.out.join(names::CENTRELINE);

@@ -468,6 +468,28 @@ fn invalid_utf8_names_the_line() {
     );
 }
 
+#[test]
+fn free_text_saved_in_a_windows_code_page_is_read_as_windows_1252() {
+    // A spreadsheet export: "45°" and "Überlappung" in Windows-1252, not UTF-8.
+    let mut bytes = b"distance,id,kind,clock\n12.5,F1,dent 45\xb0,3:00\n".to_vec();
+    bytes.extend_from_slice(b"# inspector: J\xfcrgen\n20.0,F2,\xdcberlappung,\n30.0,F3,weld,\n");
+    let dir = tempfile::tempdir().unwrap();
+    let p = write(dir.path(), "features.csv", &bytes);
+    let recs: Vec<FeatureRecord> = read_all(&p).unwrap();
+    let kinds: Vec<&str> = recs.iter().map(|r| r.kind.as_str()).collect();
+    assert_eq!(kinds, ["dent 45°", "Überlappung", "weld"]);
+    assert_eq!(recs[0].distance, 12.5);
+    // The same byte in a numeric file is corruption, not a code page.
+    let mut imu = format!("{RATES}0,{REST}\n").into_bytes();
+    imu.extend_from_slice(b"0.01,0,0,0,0,0,-9.8 \xb0\n");
+    let p = write(dir.path(), "imu.csv", imu);
+    let e = first_error(ImuReader::open(&p).unwrap());
+    assert!(
+        e.ends_with(":3: cannot read: stream did not contain valid UTF-8"),
+        "{e}"
+    );
+}
+
 // ---- empty and truncated files ----
 
 #[test]

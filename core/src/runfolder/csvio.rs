@@ -39,6 +39,12 @@ pub struct CsvRowReader {
     spans: Vec<(usize, usize)>,
     line_no: u64,
     header_line: u64,
+    /// Decode a line that is not UTF-8 from Windows-1252 instead of refusing it
+    /// ([`CsvRecord::LEGACY_TEXT`]).
+    legacy_text: bool,
+    /// Lines so decoded, and the first of them.
+    legacy_lines: u64,
+    first_legacy_line: Option<u64>,
 }
 
 impl std::fmt::Debug for CsvRowReader {
@@ -279,6 +285,9 @@ impl CsvRowReader {
             spans: Vec::new(),
             line_no: 0,
             header_line: 0,
+            legacy_text: false,
+            legacy_lines: 0,
+            first_legacy_line: None,
         };
         if !r.advance()? {
             return Err(InputError::file(path, "empty file: no header line"));
@@ -406,9 +415,13 @@ impl CsvRowReader {
             let line = self.line_bytes();
             // ASCII is UTF-8; `is_ascii` is the cheaper check of the common case.
             if !line.is_ascii() && std::str::from_utf8(line).is_err() {
-                let e = std::io::Error::new(ErrorKind::InvalidData, NOT_UTF8);
-                return Err(self.read_error(&e));
+                if !self.legacy_text {
+                    let e = std::io::Error::new(ErrorKind::InvalidData, NOT_UTF8);
+                    return Err(self.read_error(&e));
+                }
+                self.decode_line_from_windows_1252();
             }
+            let line = self.line_bytes();
             let (a, z) = trim_span(line, 0, line.len());
             let skip = a == z || line[a] == b'#';
             if !skip {
@@ -419,6 +432,28 @@ impl CsvRowReader {
                 return Ok(true);
             }
         }
+    }
+
+    /// Replaces the current line by its UTF-8 reading as Windows-1252 (which maps every
+    /// byte, Latin-1's included), the encoding of a spreadsheet's CSV export on Windows.
+    fn decode_line_from_windows_1252(&mut self) {
+        let (text, _, _) = encoding_rs::WINDOWS_1252.decode(self.line_bytes());
+        let utf8 = text.into_owned().into_bytes();
+        self.release_line();
+        self.carry = utf8;
+        self.legacy_lines += 1;
+        self.first_legacy_line.get_or_insert(self.line_no + 1);
+    }
+
+    /// Text columns may be Windows-1252 ([`CsvRecord::LEGACY_TEXT`]).
+    pub fn decode_legacy_text(mut self) -> Self {
+        self.legacy_text = true;
+        self
+    }
+
+    /// Lines read as Windows-1252 so far, and the first of them.
+    pub fn legacy_lines(&self) -> (u64, Option<u64>) {
+        (self.legacy_lines, self.first_legacy_line)
     }
 
     /// An I/O error on the line after the last one read.
@@ -555,6 +590,11 @@ pub trait CsvRecord: Sized {
     fn write_fields(&self, out: &mut String);
     /// How many trailing columns of `HEADER` may be absent (FORMATS.md's `[,clock]`).
     const OPTIONAL_TRAILING: usize = 0;
+    /// Whether the file has free-text columns a spreadsheet may have saved in its
+    /// Windows code page: a line that is not UTF-8 is then read as Windows-1252 (logged
+    /// with its line and count) instead of refused. Numeric files stay strict: there, a
+    /// byte that is not UTF-8 is corruption.
+    const LEGACY_TEXT: bool = false;
     /// Time or distance that must not decrease from row to row, if the file has one.
     fn order_key(&self) -> Option<(f64, usize)> {
         None
@@ -573,6 +613,9 @@ pub fn read_all_any_order<T: CsvRecord>(path: &Path) -> Result<Vec<T>, InputErro
 
 fn read_all_checked<T: CsvRecord>(path: &Path, check_order: bool) -> Result<Vec<T>, InputError> {
     let mut r = CsvRowReader::open(path)?;
+    if T::LEGACY_TEXT {
+        r = r.decode_legacy_text();
+    }
     r.expect_header(T::HEADER, T::OPTIONAL_TRAILING)?;
     let mut out = Vec::new();
     let mut last: Option<f64> = None;
@@ -588,6 +631,12 @@ fn read_all_checked<T: CsvRecord>(path: &Path, check_order: bool) -> Result<Vec<
             last = Some(key);
         }
         out.push(rec);
+    }
+    if let (n, Some(first)) = r.legacy_lines() {
+        tracing::warn!(
+            "{}:{first}: not UTF-8 on {n} of its lines (the first here): their text was read as Windows-1252 (Latin-1)",
+            path.display()
+        );
     }
     Ok(out)
 }

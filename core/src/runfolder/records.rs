@@ -27,6 +27,7 @@ pub struct AgmRecord {
 
 impl CsvRecord for AgmRecord {
     const HEADER: &'static [&'static str] = &["t", "id", "lat", "lon", "h"];
+    const LEGACY_TEXT: bool = true;
     fn parse(row: &Row<'_>) -> Result<Self, InputError> {
         let r = Self {
             t: row.f64(0)?,
@@ -60,6 +61,7 @@ pub struct Landmark {
 
 impl CsvRecord for Landmark {
     const HEADER: &'static [&'static str] = AgmRecord::HEADER;
+    const LEGACY_TEXT: bool = true;
     fn parse(row: &Row<'_>) -> Result<Self, InputError> {
         let a = AgmRecord::parse(row)?;
         Ok(Self {
@@ -92,6 +94,7 @@ pub struct FeatureRecord {
 
 impl CsvRecord for FeatureRecord {
     const HEADER: &'static [&'static str] = &["distance", "id", "kind", "clock"];
+    const LEGACY_TEXT: bool = true;
     const OPTIONAL_TRAILING: usize = 1;
     fn parse(row: &Row<'_>) -> Result<Self, InputError> {
         Ok(Self {
@@ -246,6 +249,7 @@ impl CsvRecord for FeatureTruth {
     const HEADER: &'static [&'static str] = &[
         "id", "kind", "clock", "distance", "s_true", "t", "lat", "lon", "h",
     ];
+    const LEGACY_TEXT: bool = true;
     fn parse(row: &Row<'_>) -> Result<Self, InputError> {
         let r = Self {
             id: row.text(0)?,
