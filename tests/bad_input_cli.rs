@@ -114,8 +114,10 @@ fn edit_toml(run: &Path, from: &str, to: &str) -> usize {
 }
 
 /// Recovery counters of the stages (the loss counters are checked by the engine tests).
-const RECOVERIES: [(&str, &str); 10] = [
+const RECOVERIES: [(&str, &str); 12] = [
     ("ingest", "imu_gaps"),
+    ("ingest", "imu_same_time_rows"),
+    ("ingest", "odometer_same_time_rows"),
     ("ingest", "imu_saturated"),
     ("mechanization", "increments_rejected_implausible"),
     ("mechanization", "increments_rejected_non_finite"),
@@ -216,15 +218,32 @@ fn time_going_backwards() {
 }
 
 #[test]
-fn duplicate_timestamp() {
+fn a_row_at_the_time_of_the_row_before_is_folded_in_logged_and_counted() {
+    // The rates-form sample on line 501 stamped with line 500's time (a coarse clock), and
+    // odometer line 100 written twice.
     let c = Case::new(|r| {
         let t = field(r, "imu.csv", 500, 0);
         set_field(r, "imu.csv", 501, 0, &t);
+        let mut l = lines(r, "odometer.csv");
+        l.insert(100, l[99].clone());
+        write(r, "odometer.csv", &l);
     });
-    let t = field(&c.run, "imu.csv", 500, 0);
-    c.fails_with(&format!(
-        "error: stage 'ingest': {}:501: field 't': duplicate time {t} (also on line 500)",
+    assert_recoveries(
+        &c.succeeds(),
+        &[
+            ("ingest", "imu_same_time_rows", 1),
+            ("ingest", "odometer_same_time_rows", 1),
+            // The dropped sample is missing: the interval across it is a one-sample gap.
+            ("ingest", "imu_gaps", 1),
+        ],
+    );
+    c.logs(&format!(
+        "{}:501: field 't': same time as line 500 (a clock coarser than the sample rate?): sample dropped",
         c.p("imu.csv")
+    ));
+    c.logs(&format!(
+        "{}:101: field 't': same time as line 100 (a repeat of it): dropped",
+        c.p("odometer.csv")
     ));
 }
 

@@ -195,6 +195,8 @@ impl StageLogic for IngestStage {
         let stats = self.replay.stats();
         let mut c = vec![
             ("imu_gaps".into(), stats.imu_gaps),
+            ("imu_same_time_rows".into(), stats.imu_same_time_rows),
+            ("odometer_same_time_rows".into(), stats.odometer_same_time_rows),
             ("imu_saturated".into(), stats.imu_saturated),
             ("odometer_gaps".into(), stats.odometer_gaps),
             ("after_imu_end".into(), stats.after_imu_end),

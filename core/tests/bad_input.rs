@@ -277,20 +277,63 @@ fn time_going_backwards_names_both_lines() {
     );
 }
 
+/// Every record of `text` as `file`, read to the end with `R`.
+fn read_records<R: Iterator<Item = Result<T, InputError>>, T: Debug>(
+    file: &str,
+    text: &str,
+    open: impl Fn(&Path) -> Result<R, InputError>,
+) -> (Vec<T>, R) {
+    let tmp = tempfile::tempdir().unwrap();
+    let p = write(tmp.path(), file, text);
+    let mut r = open(&p).unwrap();
+    let recs = r.by_ref().map(Result::unwrap).collect();
+    (recs, r)
+}
+
 #[test]
-fn duplicate_timestamp_in_a_sensor_file_is_refused() {
-    let (p, e) = imu_error(&imu_rows(&[0.0, 0.01, 0.01]));
+fn a_row_at_the_time_of_the_row_before_keeps_what_it_measured() {
+    // Increments from a clock coarser than the rate: the second row at t = 0.01 is added
+    // to the next one, which then holds the integral over both intervals.
+    let text =
+        format!("{INCREMENTS}0,0,0,0,0,0,0\n0.01,1,0,0,0.5,0,0\n0.01,2,0,0,0.25,0,0\n0.02,4,0,0,0,0,1\n");
+    let (recs, r) = read_records("imu.csv", &text, ImuReader::open);
+    let t: Vec<f64> = recs.iter().map(|r| r.t).collect();
+    assert_eq!(t, [0.0, 0.01, 0.02]);
+    assert_eq!(
+        (recs[2].gyro[0], recs[2].accel[0], recs[2].accel[2]),
+        (6.0, 0.25, 1.0)
+    );
+    let sum = |f: &dyn Fn(&ImuRecord) -> f64| recs.iter().map(f).sum::<f64>();
+    assert_eq!(sum(&|r| r.gyro[0]), 7.0, "no increment lost or counted twice");
+    assert_eq!((r.same_time().rows, r.same_time().repeats), (1, 0));
+    assert_eq!(r.gap_count(), 0, "the row holding both intervals misses nothing");
+    // A row written twice is a repeat, dropped in either form, not added.
+    let text = format!("{INCREMENTS}0,0,0,0,0,0,0\n0.01,1,0,0,0,0,0\n0.01,1,0,0,0,0,0\n0.02,1,0,0,0,0,0\n");
+    let (recs, r) = read_records("imu.csv", &text, ImuReader::open);
+    assert_eq!(recs.iter().map(|r| r.gyro[0]).sum::<f64>(), 2.0);
+    assert_eq!((r.same_time().rows, r.same_time().repeats), (1, 1));
+    // Rates: a sample at the time of the one before is dropped.
+    let text = format!("{RATES}0,{REST}\n0.01,{REST}\n0.01,1,0,0,0,0,-9.8\n0.02,{REST}\n");
+    let (recs, r) = read_records("imu.csv", &text, ImuReader::open);
+    assert_eq!(recs.len(), 3);
+    assert!(recs.iter().all(|r| r.gyro[0] == 0.0));
+    assert_eq!(r.same_time().rows, 1);
+    // Odometer: the second reading at one time is dropped.
+    let (recs, r) = read_records(
+        "odometer.csv",
+        "t,d1\n0,0\n# pause\n0,0.1\n0.1,0.2\n",
+        OdometerReader::open,
+    );
+    assert_eq!(recs.iter().map(|r| r.d[0]).collect::<Vec<_>>(), [0.0, 0.2]);
+    assert_eq!((r.same_time().rows, r.same_time().repeats), (1, 0));
+    // Going back is still refused.
+    let (p, e) = imu_error(&imu_rows(&[0.0, 0.01, 0.01, 0.005]));
     assert_eq!(
         e,
         format!(
-            "{}:4: field 't': duplicate time 0.01 (also on line 3)",
+            "{}:5: field 't': time goes backwards: 0.005 after 0.01 (line 3)",
             p.display()
         )
-    );
-    let (p, e) = odometer_error("t,d1\n0,0\n# pause\n0,0.1\n");
-    assert_eq!(
-        e,
-        format!("{}:4: field 't': duplicate time 0 (also on line 2)", p.display())
     );
 }
 

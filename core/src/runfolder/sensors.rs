@@ -1,6 +1,9 @@
 //! Streaming readers and writers of the two sensor files, `imu.csv` and `odometer.csv`.
-//! Both check that `t` strictly increases; the IMU reader also detects gaps in the
-//! sample stream and reports each with its size.
+//! Both check that `t` never goes back; the IMU reader also detects gaps in the sample
+//! stream and reports each with its size. A row at the time of the row before
+//! ([`SameTime`]) comes from a clock coarser than the sample rate (a 1024 Hz IMU stamped
+//! in whole milliseconds has 24 a second) or from a record written twice: it is logged,
+//! counted and folded in without losing what it measured (see [`ImuReader`]).
 
 use super::csvio::{push_f64s, CsvRowReader, CsvWriter};
 use crate::InputError;
@@ -66,17 +69,56 @@ const MAX_GAPS_KEPT: usize = 1000;
 /// interval a "gap" (68,000 log lines on pipeline-short); the count still has them all.
 const GAPS_LOGGED: u64 = 16;
 
-/// Strict monotonic-time check shared by both sensor readers.
+/// Same-time rows logged one by one; the count has them all.
+const SAME_TIME_LOGGED: u64 = 8;
+
+/// The time check shared by both sensor readers: `t` must not go back; a row at the
+/// time of the row before is reported as such.
 #[derive(Debug, Default)]
 struct TimeOrder {
     last: Option<(f64, u64)>,
 }
 
+/// Rows at the time of the row before, and how they were taken.
+#[derive(Debug, Default)]
+pub struct SameTime {
+    /// Every such row (repeats included).
+    pub rows: u64,
+    /// Rows identical to the row before (a record written twice): dropped.
+    pub repeats: u64,
+}
+
+impl SameTime {
+    /// Counts a same-time row on `line` of `path` and logs the first few with `what`
+    /// was done with it.
+    fn note(&mut self, path: &Path, line: u64, prev_line: u64, repeat: bool, what: &str) {
+        self.rows += 1;
+        self.repeats += u64::from(repeat);
+        if self.rows <= SAME_TIME_LOGGED {
+            let cause = if repeat {
+                "a repeat of it"
+            } else {
+                "a clock coarser than the sample rate?"
+            };
+            tracing::warn!(
+                "{}:{line}: field 't': same time as line {prev_line} ({cause}): {what}{}",
+                path.display(),
+                if self.rows == SAME_TIME_LOGGED {
+                    " (later ones are counted, not logged)"
+                } else {
+                    ""
+                }
+            );
+        }
+    }
+}
+
 impl TimeOrder {
-    fn check(&mut self, row: &super::Row<'_>, t: f64) -> Result<(), InputError> {
+    /// `Ok(Some(line))` when `t` is the time of the row before, on `line`.
+    fn check(&mut self, row: &super::Row<'_>, t: f64) -> Result<Option<u64>, InputError> {
         if let Some((prev, prev_line)) = self.last {
             if t == prev {
-                return Err(row.error(0, format!("duplicate time {t} (also on line {prev_line})")));
+                return Ok(Some(prev_line));
             }
             if t < prev {
                 return Err(row.error(
@@ -86,16 +128,25 @@ impl TimeOrder {
             }
         }
         self.last = Some((t, row.line));
-        Ok(())
+        Ok(None)
     }
 }
 
-/// Streaming reader of `imu.csv`.
+/// Streaming reader of `imu.csv`. A row at the time of the row before: identical to it,
+/// dropped; otherwise, in the increments form, its increments are added to the next
+/// row's (which then covers both intervals, so the integral is kept), and in the rates
+/// form the sample is dropped (the trapezoid bridges it, as a saturated sample). Counted
+/// in [`ImuReader::same_time`].
 #[derive(Debug)]
 pub struct ImuReader {
     rows: CsvRowReader,
     form: ImuForm,
     order: TimeOrder,
+    same_time: SameTime,
+    /// Increments of same-time rows, for the next row.
+    carried: Option<[f64; 6]>,
+    /// Values of the row last read (a repeat is identical to it).
+    last_values: [f64; 6],
     /// (line, t_before, t_after) of the intervals before the nominal period is known.
     first_intervals: Vec<(u64, f64, f64)>,
     nominal_dt_s: Option<f64>,
@@ -127,6 +178,9 @@ impl ImuReader {
             rows,
             form,
             order: TimeOrder::default(),
+            same_time: SameTime::default(),
+            carried: None,
+            last_values: [0.0; 6],
             first_intervals: Vec::with_capacity(NOMINAL_PERIOD_WINDOW),
             nominal_dt_s: None,
             gaps: Vec::new(),
@@ -148,6 +202,11 @@ impl ImuReader {
     /// All gaps found so far.
     pub fn gap_count(&self) -> u64 {
         self.gap_count
+    }
+
+    /// Rows found at the time of the row before ([`ImuReader`]).
+    pub fn same_time(&self) -> &SameTime {
+        &self.same_time
     }
 
     /// The nominal sample period once established (median of the first intervals).
@@ -243,39 +302,60 @@ impl Iterator for ImuReader {
 
     fn next(&mut self) -> Option<Self::Item> {
         let prev = self.order.last;
-        let parsed = {
+        let (line, t, mut v) = loop {
             let row = match self.rows.next_row() {
                 Some(Ok(r)) => r,
                 Some(Err(e)) => return Some(Err(e)),
                 None => return self.end_of_file(),
             };
-            (|| {
+            let parsed = (|| {
                 let t = row.f64(0)?;
-                self.order.check(&row, t)?;
+                let same = self.order.check(&row, t)?;
                 let mut v = [0.0; 6];
                 for (i, x) in v.iter_mut().enumerate() {
                     *x = row.f64(i + 1)?;
                 }
-                Ok((
-                    row.line,
-                    ImuRecord {
-                        t,
-                        gyro: [v[0], v[1], v[2]],
-                        accel: [v[3], v[4], v[5]],
-                    },
-                ))
-            })()
-        };
-        match parsed {
-            Err(e) => Some(Err(e)),
-            Ok((line, rec)) => {
-                self.rows_read += 1;
-                if let Some((t_prev, _)) = prev {
-                    self.track_interval(line, t_prev, rec.t);
+                Ok((row.line, t, v, same))
+            })();
+            let (line, t, v, same) = match parsed {
+                Ok(p) => p,
+                Err(e) => return Some(Err(e)),
+            };
+            let Some(prev_line) = same else { break (line, t, v) };
+            let repeat = v == self.last_values;
+            let what = match (repeat, self.form) {
+                (true, _) => "dropped",
+                (false, ImuForm::Increments) => "its increments added to the next row's",
+                (false, ImuForm::Rates) => "sample dropped",
+            };
+            self.same_time
+                .note(self.rows.path(), line, prev_line, repeat, what);
+            if !repeat && self.form == ImuForm::Increments {
+                let c = self.carried.get_or_insert([0.0; 6]);
+                for (c, x) in c.iter_mut().zip(v) {
+                    *c += x;
                 }
-                Some(Ok(rec))
+            }
+            self.last_values = v;
+        };
+        self.last_values = v;
+        let merged = self.carried.take();
+        if let Some(c) = merged {
+            for (x, c) in v.iter_mut().zip(c) {
+                *x += c;
             }
         }
+        self.rows_read += 1;
+        // A row holding a same-time row's increments spans its interval too, with nothing
+        // missing: no gap. (A dropped rates sample is missing: its bridge is one.)
+        if let (Some((t_prev, _)), None) = (prev, merged) {
+            self.track_interval(line, t_prev, t);
+        }
+        Some(Ok(ImuRecord {
+            t,
+            gyro: [v[0], v[1], v[2]],
+            accel: [v[3], v[4], v[5]],
+        }))
     }
 }
 
@@ -299,6 +379,8 @@ pub struct OdometerReader {
     rows: CsvRowReader,
     wheels: usize,
     order: TimeOrder,
+    same_time: SameTime,
+    last: Option<OdometerRecord>,
     rows_read: u64,
     reported_empty: bool,
 }
@@ -321,6 +403,8 @@ impl OdometerReader {
             rows,
             wheels,
             order: TimeOrder::default(),
+            same_time: SameTime::default(),
+            last: None,
             rows_read: 0,
             reported_empty: false,
         })
@@ -328,6 +412,12 @@ impl OdometerReader {
 
     pub fn wheels(&self) -> usize {
         self.wheels
+    }
+
+    /// Rows found at the time of the row before, dropped: a cumulative distance read
+    /// twice at one time says nothing the first reading did not.
+    pub fn same_time(&self) -> &SameTime {
+        &self.same_time
     }
 
     /// The file and 1-based line of the row last returned, for messages about its values.
@@ -340,29 +430,43 @@ impl Iterator for OdometerReader {
     type Item = Result<OdometerRecord, InputError>;
 
     fn next(&mut self) -> Option<Self::Item> {
-        let row = match self.rows.next_row() {
-            Some(Ok(r)) => r,
-            Some(Err(e)) => return Some(Err(e)),
-            None if self.rows_read == 0 && !self.reported_empty => {
-                self.reported_empty = true;
-                return Some(Err(InputError::file(self.rows.path(), "no data rows")));
-            }
-            None => return None,
-        };
-        self.rows_read += 1;
-        Some((|| {
-            let t = row.f64(0)?;
-            self.order.check(&row, t)?;
-            let mut rec = OdometerRecord {
-                t,
-                wheels: self.wheels,
-                d: [0.0; MAX_WHEELS],
+        loop {
+            let row = match self.rows.next_row() {
+                Some(Ok(r)) => r,
+                Some(Err(e)) => return Some(Err(e)),
+                None if self.rows_read == 0 && !self.reported_empty => {
+                    self.reported_empty = true;
+                    return Some(Err(InputError::file(self.rows.path(), "no data rows")));
+                }
+                None => return None,
             };
-            for i in 0..self.wheels {
-                rec.d[i] = row.f64(i + 1)?;
+            let parsed = (|| {
+                let t = row.f64(0)?;
+                let same = self.order.check(&row, t)?;
+                let mut rec = OdometerRecord {
+                    t,
+                    wheels: self.wheels,
+                    d: [0.0; MAX_WHEELS],
+                };
+                for i in 0..self.wheels {
+                    rec.d[i] = row.f64(i + 1)?;
+                }
+                Ok((row.line, rec, same))
+            })();
+            let (line, rec, same) = match parsed {
+                Ok(p) => p,
+                Err(e) => return Some(Err(e)),
+            };
+            if let Some(prev_line) = same {
+                let repeat = self.last == Some(rec);
+                self.same_time
+                    .note(self.rows.path(), line, prev_line, repeat, "dropped");
+                continue;
             }
-            Ok(rec)
-        })())
+            self.rows_read += 1;
+            self.last = Some(rec);
+            return Some(Ok(rec));
+        }
     }
 }
 

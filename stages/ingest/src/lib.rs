@@ -133,6 +133,10 @@ pub struct IngestStats {
     pub agm_rows: u64,
     pub imu_gaps: u64,
     pub first_gaps: Vec<ImuGap>,
+    /// Rows at the time of the row before, folded in ([`pignav_core::runfolder::ImuReader`]).
+    pub imu_same_time_rows: u64,
+    /// Odometer rows at the time of the row before, dropped.
+    pub odometer_same_time_rows: u64,
     /// Rates-form samples beyond [`SampleLimits`], skipped (the increment bridges them).
     pub imu_saturated: u64,
     /// Intervals between odometer rows longer than [`ODOMETER_GAP_S`].
@@ -203,6 +207,8 @@ impl RunReplay {
     pub fn stats(&self) -> IngestStats {
         let mut s = self.stats.clone();
         s.imu_gaps = self.imu.gap_count();
+        s.imu_same_time_rows = self.imu.same_time().rows;
+        s.odometer_same_time_rows = self.odometer.same_time().rows;
         s.first_gaps = self.imu.gaps().iter().take(16).copied().collect();
         s
     }
