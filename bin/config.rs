@@ -39,6 +39,12 @@ pub struct EngineConfig {
     /// stages need a few % of one core; on one CPU a message moves from stage to stage
     /// without waking another CPU (BENCHMARKS.md §2). At `--speed max` they need two.
     pub cpus: Vec<usize>,
+    /// How often (ms) a stage of a paced or live run wakes while it waits for input. On
+    /// this VM a vCPU left idle for the 0.1 s between epochs takes milliseconds to come
+    /// back when the next message arrives; a 1 ms tick keeps it awake at about 0.7 % of
+    /// one core, and the real-time hops' p50 and p99 fall by 10–40 % (BENCHMARKS.md §2,
+    /// session 9). At `--speed max` the stages are busy and the tick is 100 ms.
+    pub paced_idle_tick_ms: f64,
 }
 
 impl Default for EngineConfig {
@@ -48,9 +54,24 @@ impl Default for EngineConfig {
             align_fraction: 0.5,
             imu_batch_samples: pignav_topology::messages::IMU_BATCH,
             cpus: Vec::new(),
+            paced_idle_tick_ms: 1.0,
         }
     }
 }
+
+impl EngineConfig {
+    /// The stage loop's idle tick for a run at `--speed max` or paced / live.
+    pub fn idle_tick(&self, paced_or_live: bool) -> std::time::Duration {
+        if paced_or_live {
+            std::time::Duration::from_secs_f64(self.paced_idle_tick_ms / 1000.0)
+        } else {
+            IDLE_TICK_AT_MAX_SPEED
+        }
+    }
+}
+
+/// Idle tick at `--speed max`: only stop checks and readiness re-announcements.
+const IDLE_TICK_AT_MAX_SPEED: std::time::Duration = std::time::Duration::from_millis(100);
 
 impl PignavConfig {
     pub fn load(path: Option<&Path>) -> Result<Self> {
@@ -79,6 +100,13 @@ impl PignavConfig {
         if !(0.05..=0.95).contains(&cfg.engine.align_fraction) {
             anyhow::bail!(
                 "{}: field 'engine.align_fraction': must be in [0.05, 0.95]",
+                path.display()
+            );
+        }
+        let tick = cfg.engine.paced_idle_tick_ms;
+        if !(0.1..=1000.0).contains(&tick) {
+            anyhow::bail!(
+                "{}: field 'engine.paced_idle_tick_ms': must be in [0.1, 1000] ms, got {tick}",
                 path.display()
             );
         }
@@ -142,6 +170,23 @@ mod tests {
         assert_eq!(load("[engine]\ncpus = [1]\n").unwrap().engine.cpus, vec![1]);
         let e = load("[engine]\ncpus = 1\n").unwrap_err().to_string();
         assert!(e.contains("pignav.toml:2:") && e.contains("sequence"), "{e}");
+    }
+
+    #[test]
+    fn a_paced_run_idles_at_the_engine_tick_and_a_replay_at_100_ms() {
+        use std::time::Duration;
+        let e = load("").unwrap().engine;
+        assert_eq!(e.idle_tick(true), Duration::from_millis(1));
+        assert_eq!(e.idle_tick(false), Duration::from_millis(100));
+        let e = load("[engine]\npaced_idle_tick_ms = 20\n").unwrap().engine;
+        assert_eq!(e.idle_tick(true), Duration::from_millis(20));
+        let e = load("[engine]\npaced_idle_tick_ms = 0.0\n")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.ends_with("field 'engine.paced_idle_tick_ms': must be in [0.1, 1000] ms, got 0"),
+            "{e}"
+        );
     }
 
     #[test]

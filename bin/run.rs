@@ -193,6 +193,7 @@ pub fn run(args: &RunArgs, quiet: bool) -> Result<()> {
     std::fs::create_dir_all(&latency_dir)?;
     let opts = RunOptions {
         latency_dir: Some(latency_dir.clone()),
+        idle_tick: ctx.config.engine.idle_tick(ctx.paced_or_live()),
         ..RunOptions::default()
     };
     if let (Some(addr), false) = (p.live, quiet) {
@@ -298,6 +299,7 @@ pub fn stage(args: &StageArgs) -> i32 {
         let mut logic = make_logic(spec, &ctx)?;
         let opts = RunOptions {
             latency_dir: Some(args.pipeline.out.join(names::LATENCY_DIR)),
+            idle_tick: ctx.config.engine.idle_tick(ctx.paced_or_live()),
             ..RunOptions::default()
         };
         let r = run_stage_process(&topo, &args.name, &args.run_id, logic.as_mut(), &opts);

@@ -33,6 +33,13 @@ pub struct StageContext {
     pub udp: Option<std::net::SocketAddr>,
 }
 
+impl StageContext {
+    /// A run paced against the wall clock or fed live, where latency counts.
+    pub fn paced_or_live(&self) -> bool {
+        self.speed.is_some() || self.udp.is_some()
+    }
+}
+
 /// Epoch of an acquisition time: whole epochs since the first IMU sample.
 pub fn epoch_of(t_s: f64, t0_s: f64, epoch_s: f64) -> u64 {
     ((t_s - t0_s) / epoch_s).floor().max(0.0) as u64

@@ -269,7 +269,7 @@ impl WriterStage {
             service_ns: latency::histogram(),
             age_ns: latency::histogram(),
         };
-        let disk = DiskSide::new(disk, ctx.speed.is_some() || ctx.udp.is_some())?;
+        let disk = DiskSide::new(disk, ctx.paced_or_live())?;
         Ok(Self {
             run: ctx.run.clone(),
             out: ctx.out.clone(),
