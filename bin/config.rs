@@ -41,8 +41,8 @@ pub struct EngineConfig {
     pub cpus: Vec<usize>,
     /// How often (ms) a stage of a paced or live run wakes while it waits for input. On
     /// this VM a vCPU left idle for the 0.1 s between epochs takes milliseconds to come
-    /// back when the next message arrives; a 1 ms tick keeps it awake at about 0.7 % of
-    /// one core, and the real-time hops' p50 and p99 fall by 10–40 % (BENCHMARKS.md §2,
+    /// back when the next message arrives; a 1 ms tick keeps it awake for 0.5–0.9 % of
+    /// one core, and every real-time hop's p99 falls by 11–43 % (BENCHMARKS.md §2,
     /// session 9). At `--speed max` the stages are busy and the tick is 100 ms.
     pub paced_idle_tick_ms: f64,
 }
