@@ -757,6 +757,20 @@ outputs = [{ name = "y", type = "watermark" }]
         }
     }
 
+    /// The stage's inputs `in0`, `in1`, … over in-process channels.
+    fn subscribers(
+        rxs: impl IntoIterator<Item = crossbeam_channel::Receiver<Message>>,
+        stop: &StopFlag,
+    ) -> Vec<Box<dyn Subscriber<Message>>> {
+        rxs.into_iter()
+            .enumerate()
+            .map(|(i, rx)| {
+                Box::new(ChanSubscriber::new(format!("in{i}"), rx, stop.clone()))
+                    as Box<dyn Subscriber<Message>>
+            })
+            .collect()
+    }
+
     type RunResult = (Vec<(usize, u64, u64)>, Result<StageReport, StageError>);
 
     /// Runs stage `m`; the feedback arrives from another thread after `fb_delay`.
@@ -772,14 +786,7 @@ outputs = [{ name = "y", type = "watermark" }]
             std::thread::sleep(fb_delay);
             feed(&ftx, f);
         });
-        let subs: Vec<Box<dyn Subscriber<Message>>> = rxs
-            .into_iter()
-            .enumerate()
-            .map(|(i, rx)| {
-                Box::new(ChanSubscriber::new(format!("in{i}"), rx, stop.clone()))
-                    as Box<dyn Subscriber<Message>>
-            })
-            .collect();
+        let subs = subscribers(rxs, &stop);
         let mut rec = Rec::default();
         let mut lat = StageLatency::new("m");
         let cfg = LoopConfig {
@@ -1114,14 +1121,7 @@ inputs = [{ from = "m.z" }]
             r
         };
         let (y_rx, f_rx) = (ended(wm(0, 0, 0.0, FLAG_EOS)), ended(fb(0, 0, FLAG_EOS)));
-        let subs: Vec<Box<dyn Subscriber<Message>>> = [x_rx, y_rx, f_rx]
-            .into_iter()
-            .enumerate()
-            .map(|(i, rx)| {
-                Box::new(ChanSubscriber::new(format!("in{i}"), rx, stop.clone()))
-                    as Box<dyn Subscriber<Message>>
-            })
-            .collect();
+        let subs = subscribers([x_rx, y_rx, f_rx], &stop);
         let busy = Duration::from_millis(3);
         let mut lat_m = StageLatency::new("m");
         let rep = run_stage(
