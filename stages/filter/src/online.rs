@@ -29,7 +29,7 @@ use crate::{FilterConfig, FilterError};
 use nalgebra::Vector3;
 use pignav_core::imu::ImuIncrement;
 use pignav_core::runfolder::{AgmRecord, OdometerRecord, RunConfig, MAX_WHEELS};
-use pignav_mechanization::{NavCorrection, NavState};
+use pignav_mechanization::{NavCorrection, NavState, PreparedCorrection};
 use std::collections::VecDeque;
 
 /// What the online filter emits.
@@ -87,13 +87,44 @@ pub struct OnlineFilter {
     /// odometer: the ones before an IMU gap marker.
     forced: usize,
     current_epoch: Option<u64>,
-    offset: Vector,
+    offset: FeedbackOffset,
     unapplied: VecDeque<(u64, Vector)>,
     prev_wheels: Option<[f64; MAX_WHEELS]>,
     wheels: usize,
     start_used: bool,
     end_used: bool,
     agm_std_m: f64,
+}
+
+/// The offset `S` of the module docs, with it as a correction prepared at each change: it
+/// changes about once an epoch and is applied to every sample.
+#[derive(Debug)]
+struct FeedbackOffset {
+    error: Vector,
+    correction: PreparedCorrection,
+}
+
+impl FeedbackOffset {
+    fn zero() -> Self {
+        let error = Vector::zeros();
+        Self {
+            error,
+            correction: PreparedCorrection::new(correction_of(&error)),
+        }
+    }
+
+    fn error(&self) -> Vector {
+        self.error
+    }
+
+    fn set(&mut self, error: Vector) {
+        self.error = error;
+        self.correction = PreparedCorrection::new(correction_of(&error));
+    }
+
+    fn correction(&self) -> &PreparedCorrection {
+        &self.correction
+    }
 }
 
 fn correction_of(v: &Vector) -> NavCorrection {
@@ -159,7 +190,7 @@ impl OnlineFilter {
             finished_inputs: false,
             forced: 0,
             current_epoch: None,
-            offset: Vector::zeros(),
+            offset: FeedbackOffset::zero(),
             unapplied: VecDeque::new(),
             prev_wheels: None,
             wheels: 0,
@@ -322,14 +353,14 @@ impl OnlineFilter {
             if k + self.delay_epochs > epoch {
                 break;
             }
-            self.offset -= a;
+            self.offset.set(self.offset.error() - a);
             self.unapplied.pop_front();
         }
     }
 
     fn send_correction(&mut self, epoch: u64, out: &mut Vec<FilterOutput>) {
         let pending: Vector = self.unapplied.iter().map(|(_, a)| a).sum();
-        let a = self.offset - pending;
+        let a = self.offset.error() - pending;
         self.unapplied.push_back((epoch, a));
         out.push(FilterOutput::Correction {
             epoch,
@@ -378,7 +409,7 @@ impl OnlineFilter {
         unclassified: bool,
         out: &mut Vec<FilterOutput>,
     ) -> Result<(), FilterError> {
-        let virtual_nav = mech.corrected(&correction_of(&self.offset));
+        let virtual_nav = mech.corrected_by(self.offset.correction());
         let ekf = match &mut self.ekf {
             Some(e) => e,
             None => self
@@ -393,11 +424,11 @@ impl OnlineFilter {
             return Ok(());
         };
         let c = ekf.feedback();
-        self.offset += vector_of(&c);
-        let after = mech.corrected(&correction_of(&self.offset));
+        self.offset.set(self.offset.error() + vector_of(&c));
+        let after = mech.corrected_by(self.offset.correction());
         let record = ekf.close_epoch(&after);
         // The offset is an error like any other: it propagates with the epoch's Φ.
-        self.offset = record.phi * self.offset;
+        self.offset.set(record.phi * self.offset.error());
         out.push(FilterOutput::Epoch {
             record: Box::new(record),
             reference,

@@ -122,10 +122,16 @@ impl NavState {
     /// The state with the navigation errors of `c` removed (biases are not part of the
     /// state). Exact inverse of [`NavCorrection::from_error`].
     pub fn corrected(&self, c: &NavCorrection) -> NavState {
+        self.corrected_by(&PreparedCorrection::new(*c))
+    }
+
+    /// [`NavState::corrected`] with the correction's rotation computed once, for a
+    /// correction applied to many states (bit-identical to `corrected`).
+    pub fn corrected_by(&self, p: &PreparedCorrection) -> NavState {
+        let c = &p.correction;
         let (rm, rn_cos) = curvilinear_scales(self);
         let dr = &c.position_error_ned_m;
-        // C_true = R(ψ)ᵀ C_est = R(−ψ) C_est; Rodrigues keeps it exactly orthonormal.
-        let c_bn = dcm_from_rotation_vector(&(-c.attitude_error_rad)) * self.c_bn;
+        let c_bn = p.attitude_fix * self.c_bn;
         NavState {
             t_s: self.t_s,
             lat_rad: self.lat_rad - dr.x / rm,
@@ -149,6 +155,24 @@ impl NavState {
             && self.h_m.is_finite()
             && self.v_ned_mps.iter().all(|x| x.is_finite())
             && self.c_bn.iter().all(|x| x.is_finite())
+    }
+}
+
+/// A [`NavCorrection`] with the rotation that removes its attitude error, for applying it
+/// to many states: the filter applies one correction to every sample of an epoch.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PreparedCorrection {
+    pub correction: NavCorrection,
+    /// R(−ψ): C_true = R(ψ)ᵀ C_est = R(−ψ) C_est; Rodrigues keeps it exactly orthonormal.
+    attitude_fix: Matrix3<f64>,
+}
+
+impl PreparedCorrection {
+    pub fn new(correction: NavCorrection) -> Self {
+        Self {
+            correction,
+            attitude_fix: dcm_from_rotation_vector(&(-correction.attitude_error_rad)),
+        }
     }
 }
 
