@@ -4,7 +4,8 @@
 //!
 //! Reading is allocation-free per row: a line is used in place in the read buffer (copied
 //! only when it straddles two buffer fills), its field boundaries go to a reused vector,
-//! and floats are parsed straight from the field bytes.
+//! and floats are parsed straight from the field bytes. A sensor line that is all floats
+//! is parsed in one pass, without splitting ([`CsvRowReader::float_fields`]).
 
 use crate::InputError;
 use std::fs::File;
@@ -100,176 +101,39 @@ fn parse_f64(s: &str) -> Result<f64, ()> {
     parse_f64_bytes(s.as_bytes())
 }
 
-/// `str::parse::<f64>` on the bytes of a `str`, bit for bit, faster. A plain decimal
-/// (`[+-]digits[.digits]`, the writers' form) of at most 19 significant digits and 27
-/// fraction digits is read once into an integer m and k fraction digits and rounded
-/// exactly (Clinger's fast path, else an integer division). Anything else (exponents,
-/// `inf`, `nan`, more digits, bad syntax) goes to a correctly rounded parser that takes
-/// the syntax of `str::parse` (Eisel-Lemire with a big-decimal fallback).
+/// `str::parse::<f64>` on the bytes of a `str`, bit for bit: fast_float2 takes the syntax
+/// of `str::parse` and rounds correctly (Eisel-Lemire, with a big-decimal fallback), at
+/// about half the cost (the tests compare the two on ~1.2 M strings).
 fn parse_f64_bytes(b: &[u8]) -> Result<f64, ()> {
-    let exact = scan_plain_decimal(b).and_then(|d| {
-        let v = exact_quotient(d.m, d.frac_digits).or_else(|| rounded_quotient(d.m, d.frac_digits))?;
-        Some(if d.negative { -v } else { v })
-    });
-    match exact {
-        Some(v) => Ok(v),
-        None => fast_float2::parse::<f64, _>(b).map_err(|_| ()),
-    }
+    fast_float2::parse::<f64, _>(b).map_err(|_| ())
 }
 
-/// A plain decimal read into an integer: the value is ±m / 10^frac_digits.
-#[derive(Debug, Clone, Copy)]
-struct PlainDecimal {
-    negative: bool,
-    m: u64,
-    frac_digits: usize,
-}
-
-/// 10^k for k <= 22: every one is exact in a double (5^22 < 2^53).
-const EXACT_POWERS_OF_TEN: [f64; 23] = [
-    1e0, 1e1, 1e2, 1e3, 1e4, 1e5, 1e6, 1e7, 1e8, 1e9, 1e10, 1e11, 1e12, 1e13, 1e14, 1e15, 1e16, 1e17, 1e18,
-    1e19, 1e20, 1e21, 1e22,
-];
-
-/// The next decimal digit at `b[i]`, if any.
-fn digit_at(b: &[u8], i: usize) -> Option<u64> {
-    let d = b.get(i)?.wrapping_sub(b'0');
-    (d < 10).then_some(u64::from(d))
-}
-
-/// The 8 bytes at `b[i..]` as a little-endian word, if there are 8.
-fn word_at(b: &[u8], i: usize) -> Option<u64> {
-    let w: [u8; 8] = b.get(i..i + 8)?.try_into().ok()?;
-    Some(u64::from_le_bytes(w))
-}
-
-/// Whether all 8 bytes of `w` are ASCII digits (SWAR, as in Lemire's fast_float).
-fn is_8_digits(w: u64) -> bool {
-    let a = w.wrapping_add(0x4646_4646_4646_4646);
-    let b = w.wrapping_sub(0x3030_3030_3030_3030);
-    (a | b) & 0x8080_8080_8080_8080 == 0
-}
-
-/// The value of 8 ASCII digits, first digit most significant (SWAR: pairs, then
-/// quadruples, then the two halves; Lemire's fast_float `parse_eight_digits_unrolled`).
-fn value_of_8_digits(w: u64) -> u64 {
-    const MASK: u64 = 0x0000_00ff_0000_00ff;
-    const MUL1: u64 = 0x000f_4240_0000_0064; // 100 + (1_000_000 << 32)
-    const MUL2: u64 = 0x0000_2710_0000_0001; // 1 + (10_000 << 32)
-    let w = w.wrapping_sub(0x3030_3030_3030_3030);
-    let w = w.wrapping_mul(10).wrapping_add(w >> 8);
-    let w1 = (w & MASK).wrapping_mul(MUL1);
-    let w2 = ((w >> 16) & MASK).wrapping_mul(MUL2);
-    u64::from((w1.wrapping_add(w2) >> 32) as u32)
-}
-
-/// The largest integer below which every integer is an exact double.
-const MAX_EXACT_INTEGER: u64 = 1 << 53;
-
-/// Appends the digits at `b[*i..]` to `m` (m·10^n + digits), 8 at a time while they fit;
-/// the number of digits, or None when m would pass 2^64 (more than 19 significant digits).
-fn append_digits(b: &[u8], i: &mut usize, m: &mut u64) -> Option<usize> {
-    // Below 10^11, m·10^8 + 10^8 stays under 2^64.
-    const SWAR_SAFE: u64 = 100_000_000_000;
-    // Below this, m·10 + 9 stays under 2^64.
-    const DIGIT_SAFE: u64 = (u64::MAX - 9) / 10;
-    let start = *i;
-    while *m < SWAR_SAFE {
-        match word_at(b, *i).filter(|w| is_8_digits(*w)) {
-            Some(w) => {
-                *m = *m * 100_000_000 + value_of_8_digits(w);
-                *i += 8;
-            }
-            None => break,
+/// A line (its line end excluded) of `out.len()` comma-separated finite floats, in one
+/// pass: the values `split_fields` and [`Row::f64`] give for it, bit for bit (the same
+/// parser on the same bytes, as a field without white space is its own trim). False when
+/// any field is anything else (white space, an empty field, a non-finite or malformed
+/// number, more or fewer fields): the caller then splits the line and names the field.
+fn float_row(body: &[u8], out: &mut [f64]) -> bool {
+    let n = out.len();
+    let mut at = 0;
+    for (k, x) in out.iter_mut().enumerate() {
+        let rest = body.get(at..).unwrap_or_default();
+        let Ok((v, len)) = fast_float2::parse_partial::<f64, _>(rest) else {
+            return false;
+        };
+        let last = k + 1 == n;
+        let delimited = match rest.get(len) {
+            None => last,
+            Some(b',') => !last,
+            Some(_) => false,
+        };
+        if !delimited || !v.is_finite() {
+            return false;
         }
+        *x = v;
+        at += len + 1;
     }
-    while let Some(d) = digit_at(b, *i) {
-        if *m > DIGIT_SAFE {
-            return None;
-        }
-        *m = *m * 10 + d;
-        *i += 1;
-    }
-    Some(*i - start)
-}
-
-/// `[+-]digits[.digits]` with at least one digit and at most 19 significant ones; None
-/// for anything else.
-fn scan_plain_decimal(b: &[u8]) -> Option<PlainDecimal> {
-    let (negative, mut i) = match b.first()? {
-        b'-' => (true, 1),
-        b'+' => (false, 1),
-        _ => (false, 0),
-    };
-    let mut m: u64 = 0;
-    let int_digits = append_digits(b, &mut i, &mut m)?;
-    let mut frac_digits = 0;
-    if b.get(i) == Some(&b'.') {
-        i += 1;
-        frac_digits = append_digits(b, &mut i, &mut m)?;
-    }
-    if i != b.len() || int_digits + frac_digits == 0 {
-        return None;
-    }
-    Some(PlainDecimal {
-        negative,
-        m,
-        frac_digits,
-    })
-}
-
-/// m / 10^k when m <= 2^53 and k <= 22: m and 10^k are then exact doubles and one IEEE
-/// division rounds the quotient correctly (Clinger 1990, the fast path of every correct
-/// parser).
-fn exact_quotient(m: u64, k: usize) -> Option<f64> {
-    if m > MAX_EXACT_INTEGER {
-        return None;
-    }
-    Some(m as f64 / *EXACT_POWERS_OF_TEN.get(k)?)
-}
-
-/// The most fraction digits [`rounded_quotient`] takes: 5^27 < 2^64.
-const MAX_ROUNDED_FRACTION_DIGITS: usize = 27;
-
-/// 5^k for k <= 27.
-const POWERS_OF_FIVE: [u64; MAX_ROUNDED_FRACTION_DIGITS + 1] = {
-    let mut p = [1u64; MAX_ROUNDED_FRACTION_DIGITS + 1];
-    let mut k = 1;
-    while k < p.len() {
-        p[k] = p[k - 1] * 5;
-        k += 1;
-    }
-    p
-};
-
-/// m / 10^k = (m / 5^k) · 2^-k rounded to nearest, ties to even, for 0 < m < 2^64 and
-/// k <= 27, from the exact integer quotient and remainder: the 54 leading bits of
-/// m·2^s / 5^k (a round bit past the 53 kept) and whether anything is left below them
-/// decide the rounding (IEEE 754 round-half-even). The result is a normal double (it
-/// lies in [2^-90, 2^64)), so scaling by a power of two is exact and rounds nothing again.
-fn rounded_quotient(m: u64, k: usize) -> Option<f64> {
-    if m == 0 {
-        return None;
-    }
-    let divisor = u128::from(*POWERS_OF_FIVE.get(k)?);
-    // m·2^s / 5^k in [2^62, 2^64): enough bits to round, and a quotient that fits one
-    // hardware 128-by-64 division (the runtime's u128 division takes it when it can).
-    let (m_bits, d_bits) = (64 - m.leading_zeros(), 128 - divisor.leading_zeros());
-    let s = 63 + d_bits - m_bits;
-    let n = u128::from(m) << s;
-    let (q, r) = (n / divisor, n % divisor);
-    let drop = (128 - q.leading_zeros()) - 54;
-    let below = r != 0 || q & ((1u128 << drop) - 1) != 0;
-    let q54 = (q >> drop) as u64;
-    let round_bit = q54 & 1 == 1;
-    let mut q53 = q54 >> 1;
-    if round_bit && (below || q53 & 1 == 1) {
-        q53 += 1;
-    }
-    // value = q53 · 2^(drop + 1 − s − k); q53 <= 2^53 is exact.
-    let e = i64::from(drop) + 1 - i64::from(s) - k as i64;
-    let scale = f64::from_bits(((1023 + e) as u64) << 52);
-    Some(q53 as f64 * scale)
+    true
 }
 
 impl CsvRowReader {
@@ -397,16 +261,9 @@ impl CsvRowReader {
         }
     }
 
-    /// Reads the next non-comment, non-blank line and splits it into `spans`; false at
+    /// Reads the next non-comment, non-blank line (not yet split into fields); false at
     /// end of file.
     fn advance(&mut self) -> Result<bool, InputError> {
-        let mut spans = std::mem::take(&mut self.spans);
-        let found = self.advance_into(&mut spans);
-        self.spans = spans;
-        found
-    }
-
-    fn advance_into(&mut self, spans: &mut Vec<(usize, usize)>) -> Result<bool, InputError> {
         loop {
             let more = self.read_line_in_place().map_err(|e| self.read_error(&e))?;
             if !more {
@@ -424,9 +281,6 @@ impl CsvRowReader {
             let line = self.line_bytes();
             let (a, z) = trim_span(line, 0, line.len());
             let skip = a == z || line[a] == b'#';
-            if !skip {
-                split_fields(line, spans);
-            }
             self.line_no += 1;
             if !skip {
                 return Ok(true);
@@ -491,33 +345,67 @@ impl CsvRowReader {
     /// The next data row, `None` at end of file. A row with the wrong number of fields is
     /// an error naming the line (and the first missing field).
     pub fn next_row(&mut self) -> Option<Result<Row<'_>, InputError>> {
-        match self.advance() {
+        match self.next_line() {
             Ok(false) => None,
             Err(e) => Some(Err(e)),
-            Ok(true) => {
-                if let Some(e) = self.field_count_error(self.spans.len()) {
-                    return Some(Err(e));
-                }
-                Some(Ok(Row {
-                    path: &self.path,
-                    line: self.line_no,
-                    header: &self.header,
-                    text: self.line_bytes(),
-                    spans: &self.spans,
-                }))
-            }
+            Ok(true) => Some(self.row()),
         }
     }
+
+    /// Reads the next data line; false at end of file. Read it with
+    /// [`Self::float_fields`] or [`Self::row`].
+    pub fn next_line(&mut self) -> Result<bool, InputError> {
+        self.advance()
+    }
+
+    /// The current data line split into its fields; an error if it has the wrong number.
+    pub fn row(&mut self) -> Result<Row<'_>, InputError> {
+        let mut spans = std::mem::take(&mut self.spans);
+        split_fields(self.line_bytes(), &mut spans);
+        self.spans = spans;
+        if let Some(e) = self.field_count_error(self.spans.len()) {
+            return Err(e);
+        }
+        Ok(Row {
+            path: &self.path,
+            line: self.line_no,
+            header: &self.header,
+            text: self.line_bytes(),
+            spans: &self.spans,
+        })
+    }
+
+    /// Fills `out` with the current data line's fields, parsed in one pass, when the
+    /// header has `out.len()` columns and every field is a finite float without white
+    /// space around it (as every writer of the contract prints them): the values
+    /// [`Self::row`] and [`Row::f64`] give, bit for bit, without splitting the line.
+    /// False otherwise (`out` then holds nothing of use); the caller reads the line with
+    /// [`Self::row`], which names the field of any error.
+    pub fn float_fields(&self, out: &mut [f64]) -> bool {
+        let line = self.line_bytes();
+        self.header.len() == out.len() && float_row(&line[..line_body_len(line)], out)
+    }
+
+    /// An error about column `col` of the current line, as [`Row::error`].
+    pub fn field_error(&self, col: usize, message: impl Into<String>) -> InputError {
+        InputError::new(&self.path, Some(self.line_no), Some(&self.header[col]), message)
+    }
+}
+
+/// The length of `line` without its line end (any run of CR/LF).
+fn line_body_len(line: &[u8]) -> usize {
+    let mut body_len = line.len();
+    while body_len > 0 && matches!(line[body_len - 1], b'\n' | b'\r') {
+        body_len -= 1;
+    }
+    body_len
 }
 
 /// The trimmed byte ranges of `line`'s comma-separated fields, after its line end (any
 /// run of CR/LF), as `line.trim_end_matches(['\n', '\r']).split(',').map(str::trim)`.
 fn split_fields(line: &[u8], spans: &mut Vec<(usize, usize)>) {
     spans.clear();
-    let mut body_len = line.len();
-    while body_len > 0 && matches!(line[body_len - 1], b'\n' | b'\r') {
-        body_len -= 1;
-    }
+    let body_len = line_body_len(line);
     let mut start = 0;
     for comma in memchr::memchr_iter(b',', &line[..body_len]) {
         spans.push(trim_span(line, start, comma));

@@ -432,3 +432,82 @@ fn value_errors_quote_the_trimmed_field() {
         format!("{}:2: field 'x': not a number: 'abc'", path.display())
     );
 }
+
+#[test]
+fn a_line_of_floats_is_read_in_one_pass_to_the_same_bits_and_anything_else_is_left_to_the_split() {
+    // Lines of 4 fields: floats as the writers print them (Rust's shortest round trip),
+    // in other notations (exponents, signs, long mantissas), and in forms the one pass must
+    // leave to the split: white space, empty, non-finite or malformed fields, too many or
+    // too few fields.
+    let mut mix = Mix(11);
+    let mut text = String::from("a,b,c,d\n");
+    let mut plain = Vec::new();
+    for _ in 0..50_000 {
+        let mut is_plain = true;
+        let mut fields: Vec<String> = (0..4)
+            .map(|_| {
+                // Uniform in ±1e6, and at the scale of 1 kHz increments (~1e-7).
+                let x = ((mix.next() >> 11) as f64 / (1u64 << 53) as f64 - 0.5) * 2e6;
+                let x = if mix.below(2) == 0 { x } else { x * 1e-13 };
+                let (field, one_pass) = match mix.below(16) {
+                    0 => (format!(" {x}"), false),
+                    1 => (format!("{x}\t"), false),
+                    2 => (["inf", "-inf", "NaN"][mix.below(3) as usize].to_string(), false),
+                    3 => (format!("{x}x"), false),
+                    4 => (format!("{x:e}"), true),
+                    5 => (format!("{x:E}"), true),
+                    6 => (format!("+{}", x.abs()), true),
+                    7 => (format!("{}.", (x.abs() * 1e3).round()), true),
+                    8 => (with_point(mix.next(), mix.below(40) as usize), true),
+                    _ => (format!("{x}"), true),
+                };
+                is_plain &= one_pass;
+                field
+            })
+            .collect();
+        match mix.below(40) {
+            0 => fields[mix.below(4) as usize].clear(),
+            1 => fields.push("1".into()),
+            2 => {
+                fields.pop();
+            }
+            _ => {}
+        }
+        let empty = fields.iter().any(String::is_empty);
+        is_plain &= fields.len() == 4 && !empty;
+        plain.push(is_plain);
+        text += &fields.join(",");
+        text += ["\n", "\r\n"][mix.below(2) as usize];
+    }
+    let d = tempfile::tempdir().unwrap();
+    let mut r = reader_over(&d, text.as_bytes());
+    let (mut one_pass, mut rows) = (0, 0);
+    for want_plain in plain {
+        assert!(r.next_line().unwrap());
+        let mut fast = [0.0; 4];
+        let took = r.float_fields(&mut fast);
+        let line = r.line();
+        let split: Result<Vec<f64>, String> = match r.row() {
+            Ok(row) => (0..4).map(|c| row.f64(c).map_err(|e| e.to_string())).collect(),
+            Err(e) => Err(e.to_string()),
+        };
+        if took {
+            let split = split
+                .as_ref()
+                .unwrap_or_else(|e| panic!("line {line}: one pass read it, the split: {e}"));
+            assert!(
+                fast.iter()
+                    .zip(split.iter())
+                    .all(|(a, b)| a.to_bits() == b.to_bits()),
+                "line {line}: one pass {fast:?}, split {split:?}"
+            );
+            one_pass += 1;
+        }
+        // Every line of floats without white space takes the one pass, and no other.
+        assert_eq!(took, want_plain, "line {line}: '{}'", r.line_str().trim_end());
+        rows += 1;
+    }
+    assert!(!r.next_line().unwrap());
+    assert!(one_pass > rows / 4, "{one_pass} of {rows} lines in one pass");
+    assert!(one_pass < rows, "no line was left to the split");
+}

@@ -115,19 +115,19 @@ impl SameTime {
 
 impl TimeOrder {
     /// `Ok(Some(line))` when `t` is the time of the row before, on `line`.
-    fn check(&mut self, row: &super::Row<'_>, t: f64) -> Result<Option<u64>, InputError> {
+    fn check(&mut self, rows: &CsvRowReader, t: f64) -> Result<Option<u64>, InputError> {
         if let Some((prev, prev_line)) = self.last {
             if t == prev {
                 return Ok(Some(prev_line));
             }
             if t < prev {
-                return Err(row.error(
+                return Err(rows.field_error(
                     0,
                     format!("time goes backwards: {t} after {prev} (line {prev_line})"),
                 ));
             }
         }
-        self.last = Some((t, row.line));
+        self.last = Some((t, rows.line()));
         Ok(None)
     }
 }
@@ -297,26 +297,36 @@ impl ImuReader {
     }
 }
 
+impl ImuReader {
+    /// The current line's time and six values: in one pass when the line is all floats
+    /// (the writers' form), else field by field (which names the field of any error).
+    fn row_values(&mut self) -> Result<(f64, [f64; 6]), InputError> {
+        let mut f = [0.0; 7];
+        if !self.rows.float_fields(&mut f) {
+            let row = self.rows.row()?;
+            for (i, x) in f.iter_mut().enumerate() {
+                *x = row.f64(i)?;
+            }
+        }
+        Ok((f[0], [f[1], f[2], f[3], f[4], f[5], f[6]]))
+    }
+}
+
 impl Iterator for ImuReader {
     type Item = Result<ImuRecord, InputError>;
 
     fn next(&mut self) -> Option<Self::Item> {
         let prev = self.order.last;
         let (line, t, mut v) = loop {
-            let row = match self.rows.next_row() {
-                Some(Ok(r)) => r,
-                Some(Err(e)) => return Some(Err(e)),
-                None => return self.end_of_file(),
-            };
-            let parsed = (|| {
-                let t = row.f64(0)?;
-                let same = self.order.check(&row, t)?;
-                let mut v = [0.0; 6];
-                for (i, x) in v.iter_mut().enumerate() {
-                    *x = row.f64(i + 1)?;
-                }
-                Ok((row.line, t, v, same))
-            })();
+            match self.rows.next_line() {
+                Ok(true) => {}
+                Ok(false) => return self.end_of_file(),
+                Err(e) => return Some(Err(e)),
+            }
+            let parsed = self.row_values().and_then(|(t, v)| {
+                let same = self.order.check(&self.rows, t)?;
+                Ok((self.rows.line(), t, v, same))
+            });
             let (line, t, v, same) = match parsed {
                 Ok(p) => p,
                 Err(e) => return Some(Err(e)),
@@ -426,33 +436,46 @@ impl OdometerReader {
     }
 }
 
+impl OdometerReader {
+    /// The current line as a record: in one pass when the line is all floats (the
+    /// writers' form), else field by field (which names the field of any error).
+    fn row_record(&mut self) -> Result<OdometerRecord, InputError> {
+        let mut f = [0.0; MAX_WHEELS + 1];
+        let f = &mut f[..=self.wheels];
+        if !self.rows.float_fields(f) {
+            let row = self.rows.row()?;
+            for (i, x) in f.iter_mut().enumerate() {
+                *x = row.f64(i)?;
+            }
+        }
+        let mut rec = OdometerRecord {
+            t: f[0],
+            wheels: self.wheels,
+            d: [0.0; MAX_WHEELS],
+        };
+        rec.d[..self.wheels].copy_from_slice(&f[1..]);
+        Ok(rec)
+    }
+}
+
 impl Iterator for OdometerReader {
     type Item = Result<OdometerRecord, InputError>;
 
     fn next(&mut self) -> Option<Self::Item> {
         loop {
-            let row = match self.rows.next_row() {
-                Some(Ok(r)) => r,
-                Some(Err(e)) => return Some(Err(e)),
-                None if self.rows_read == 0 && !self.reported_empty => {
+            match self.rows.next_line() {
+                Ok(true) => {}
+                Err(e) => return Some(Err(e)),
+                Ok(false) if self.rows_read == 0 && !self.reported_empty => {
                     self.reported_empty = true;
                     return Some(Err(InputError::file(self.rows.path(), "no data rows")));
                 }
-                None => return None,
-            };
-            let parsed = (|| {
-                let t = row.f64(0)?;
-                let same = self.order.check(&row, t)?;
-                let mut rec = OdometerRecord {
-                    t,
-                    wheels: self.wheels,
-                    d: [0.0; MAX_WHEELS],
-                };
-                for i in 0..self.wheels {
-                    rec.d[i] = row.f64(i + 1)?;
-                }
-                Ok((row.line, rec, same))
-            })();
+                Ok(false) => return None,
+            }
+            let parsed = self.row_record().and_then(|rec| {
+                let same = self.order.check(&self.rows, rec.t)?;
+                Ok((self.rows.line(), rec, same))
+            });
             let (line, rec, same) = match parsed {
                 Ok(p) => p,
                 Err(e) => return Some(Err(e)),
