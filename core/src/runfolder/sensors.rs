@@ -295,9 +295,7 @@ impl ImuReader {
         }
         None
     }
-}
 
-impl ImuReader {
     /// The current line's time and six values: in one pass when the line is all floats
     /// (the writers' form), else field by field (which names the field of any error).
     fn row_values(&mut self) -> Result<(f64, [f64; 6]), InputError> {
@@ -434,9 +432,7 @@ impl OdometerReader {
     pub fn path_and_line(&self) -> (&Path, u64) {
         (self.rows.path(), self.rows.line())
     }
-}
 
-impl OdometerReader {
     /// The current line as a record: in one pass when the line is all floats (the
     /// writers' form), else field by field (which names the field of any error).
     fn row_record(&mut self) -> Result<OdometerRecord, InputError> {
