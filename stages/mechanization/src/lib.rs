@@ -162,7 +162,8 @@ impl NavState {
 /// to many states: the filter applies one correction to every sample of an epoch.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PreparedCorrection {
-    pub correction: NavCorrection,
+    // Private with `attitude_fix`, which is derived from it: the two cannot part.
+    correction: NavCorrection,
     /// R(−ψ): C_true = R(ψ)ᵀ C_est = R(−ψ) C_est; Rodrigues keeps it exactly orthonormal.
     attitude_fix: Matrix3<f64>,
 }
