@@ -153,7 +153,7 @@ impl CsvRowReader {
             legacy_lines: 0,
             first_legacy_line: None,
         };
-        if !r.advance()? {
+        if !r.next_line()? {
             return Err(InputError::file(path, "empty file: no header line"));
         }
         r.header_line = r.line_no;
@@ -215,7 +215,7 @@ impl CsvRowReader {
         }
     }
 
-    /// The current line as text, once [`Self::advance`] has checked it is UTF-8.
+    /// The current line as text, once [`Self::next_line`] has checked it is UTF-8.
     fn line_str(&self) -> &str {
         std::str::from_utf8(self.line_bytes()).unwrap_or_default()
     }
@@ -261,9 +261,10 @@ impl CsvRowReader {
         }
     }
 
-    /// Reads the next non-comment, non-blank line (not yet split into fields); false at
-    /// end of file.
-    fn advance(&mut self) -> Result<bool, InputError> {
+    /// Reads the next non-comment, non-blank line (the header, then data lines), not yet
+    /// split into fields; false at end of file. Read a data line with
+    /// [`Self::float_fields`] or [`Self::row`].
+    pub fn next_line(&mut self) -> Result<bool, InputError> {
         loop {
             let more = self.read_line_in_place().map_err(|e| self.read_error(&e))?;
             if !more {
@@ -350,12 +351,6 @@ impl CsvRowReader {
             Err(e) => Some(Err(e)),
             Ok(true) => Some(self.row()),
         }
-    }
-
-    /// Reads the next data line; false at end of file. Read it with
-    /// [`Self::float_fields`] or [`Self::row`].
-    pub fn next_line(&mut self) -> Result<bool, InputError> {
-        self.advance()
     }
 
     /// The current data line split into its fields; an error if it has the wrong number.
