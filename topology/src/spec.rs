@@ -12,6 +12,11 @@
 //!   { from = "filter.correction", queue = 16, feedback_delay_epochs = 4 },
 //! ]
 //! ```
+//!
+//! An input marked `latency = false` (a recording tap, e.g. the writer's copy of the raw
+//! sensor streams) counts in its stage's service time but not in its age and hop
+//! histograms: its messages wait in the merge for the stage's main stream, and that wait
+//! says nothing of the pipeline's latency.
 
 use crate::messages::MsgType;
 use serde::Deserialize;
@@ -162,9 +167,14 @@ struct RawInput {
     queue: usize,
     #[serde(default)]
     feedback_delay_epochs: Option<u64>,
+    #[serde(default = "default_latency")]
+    latency: bool,
 }
 fn default_queue() -> usize {
     16
+}
+fn default_latency() -> bool {
+    true
 }
 
 #[derive(Debug, Clone, PartialEq, Deserialize)]
@@ -208,6 +218,9 @@ pub struct InputSpec {
     pub queue: usize,
     /// `Some(D)`: a feedback edge; a message of epoch k is applied before epoch k + D.
     pub feedback_delay_epochs: Option<u64>,
+    /// The input's messages count in the stage's age and hop histograms (`latency`,
+    /// default true; see the module docs).
+    pub latency: bool,
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -368,6 +381,7 @@ impl Topology {
                     ty,
                     queue: i.queue,
                     feedback_delay_epochs: i.feedback_delay_epochs,
+                    latency: i.latency,
                 });
             }
             stages.push(StageSpec {
@@ -545,6 +559,13 @@ outputs = [{ name = "fb", type = "correction" }]
         );
         assert_eq!(c.inputs[1].ty, MsgType::Imu);
         assert_eq!(t.stage("b").unwrap().inputs[0].queue, 16, "default queue");
+        assert!(t.stage("b").unwrap().inputs[0].latency, "timed unless marked");
+        let tap = Topology::parse(
+            &OK.replace("queue = 2 }", "queue = 2, latency = false }"),
+            "t.toml",
+        )
+        .unwrap();
+        assert!(!tap.stage("c").unwrap().inputs[1].latency);
         let cons = t.consumers("a", "x");
         assert_eq!(
             cons.iter()

@@ -218,6 +218,8 @@ pub struct Input<'a> {
     pub sub: Box<dyn Subscriber<Message> + 'a>,
     /// `Some(D)` for a feedback input.
     pub feedback_delay_epochs: Option<u64>,
+    /// Its messages count in the age and hop histograms (spec `latency`).
+    pub latency: bool,
 }
 
 /// Counters of one finished stage.
@@ -511,6 +513,7 @@ pub fn run_stage<'a>(
             name: format!("{}.{}", i.from_stage, i.from_output),
             sub,
             feedback_delay_epochs: i.feedback_delay_epochs,
+            latency: i.latency,
         })
         .collect();
     let n_out = outputs.len();
@@ -682,8 +685,10 @@ fn deliver(
     let t0 = mono_now_ns();
     let is_final = m.header().flags & FLAG_FINAL != 0;
     let sent = m.header().sent_mono_ns;
-    // Like the age: feedback waits D epochs by design, the end-of-run flush is no hop.
-    if sent != 0 && !is_final && lp.ins[i].input.feedback_delay_epochs.is_none() {
+    // Feedback waits D epochs by design and a recording tap waits in the merge (both
+    // excluded from age and hop alike); the end-of-run flush is no hop.
+    let timed = lp.ins[i].input.latency && lp.ins[i].input.feedback_delay_epochs.is_none();
+    if sent != 0 && !is_final && timed {
         out.latency.record_hop(t0.saturating_sub(sent));
     }
     out.final_flag = if is_final { FLAG_FINAL } else { 0 };
@@ -692,9 +697,7 @@ fn deliver(
     let t1 = mono_now_ns();
     out.latency.record_service(t1.saturating_sub(t0));
     let ingest = m.header().ingest_mono_ns;
-    // A correction is D epochs old by design when it applies; its age says nothing of
-    // the pipeline's latency.
-    if ingest != 0 && lp.ins[i].input.feedback_delay_epochs.is_none() {
+    if ingest != 0 && timed {
         if is_final {
             out.latency.record_final_age(t1.saturating_sub(ingest));
         } else {
@@ -1142,6 +1145,31 @@ inputs = [{ from = "m.z" }]
             "last hop {} ns < {waited_ns} ns spent on the messages before it",
             lat_m.hop_ns.max()
         );
+        // The same messages on an input marked `latency = false`: handled and timed as
+        // service, but no hop.
+        let tap = Topology::parse(
+            &TOPO.replace(r#"{ from = "a.x" }"#, r#"{ from = "a.x", latency = false }"#),
+            "t.toml",
+        )
+        .unwrap();
+        let n_data = data.len() as u64;
+        let (x_tx, x_rx) = bounded::<Message>(64);
+        feed(&x_tx, sent);
+        let (y_rx, f_rx) = (ended(wm(0, 0, 0.0, FLAG_EOS)), ended(fb(0, 0, FLAG_EOS)));
+        let subs = subscribers([x_rx, y_rx, f_rx], &stop);
+        let mut lat_tap = StageLatency::new("m");
+        let rep = run_stage(
+            tap.stage("m").unwrap(),
+            &mut Slow { busy: Duration::ZERO },
+            subs,
+            vec![],
+            &mut lat_tap,
+            &cfg,
+        )
+        .unwrap();
+        assert_eq!(rep.handled[0], n_data);
+        assert_eq!(lat_tap.hop_ns.len(), 0, "a tap's merge wait is no hop");
+        assert!(lat_tap.service_ns.len() >= n_data);
     }
 
     #[test]
