@@ -79,6 +79,23 @@ fn results_do_not_depend_on_how_the_imu_stream_is_cut_into_messages() {
     assert_same_results(&whole, &cut, "7-sample IMU messages vs whole epochs");
 }
 
+/// Messages per topic of a finished MCAP file (its summary's statistics).
+fn mcap_counts(path: &std::path::Path) -> std::collections::BTreeMap<String, u64> {
+    let buf = std::fs::read(path).unwrap();
+    let summary = mcap::Summary::read(&buf).unwrap().expect("a summary section");
+    let stats = summary.stats.expect("a statistics record");
+    summary
+        .channels
+        .iter()
+        .map(|(id, ch)| {
+            (
+                ch.topic.clone(),
+                stats.channel_message_counts.get(id).copied().unwrap_or(0),
+            )
+        })
+        .collect()
+}
+
 #[test]
 fn a_run_writes_the_latency_summary_and_every_stage_reports_zero_loss() {
     let _g = serial();
@@ -115,12 +132,19 @@ fn a_run_writes_the_latency_summary_and_every_stage_reports_zero_loss() {
         .unwrap_or_else(|| panic!("no end_to_end,age row in\n{summary}"));
     let writer_age = rows.iter().find(|f| f[0] == "writer" && f[1] == "age").unwrap();
     assert_eq!(e2e[2..], writer_age[2..], "end-to-end age is the sink's age");
-    // The disk thread writes every message the writer hands it and ages the same ones.
+    // The disk thread writes every row message the writer hands it and ages the same
+    // ones; each row message is a hop or the end-of-run flush (the raw-input taps are
+    // neither: `latency = false`).
     let metric = |m: &str| rows.iter().find(|f| f[0] == "writer" && f[1] == m).unwrap();
+    let count = |m: &str| metric(m)[2].parse::<u64>().unwrap();
     assert_eq!(
-        metric("disk_service")[2],
-        metric("service")[2],
-        "a disk write per message"
+        count("disk_service"),
+        count("hop") + count("final_age"),
+        "a disk write per row message"
+    );
+    assert!(
+        count("service") > count("disk_service"),
+        "the taps are handled too"
     );
     assert_eq!(
         metric("disk_age")[2],
@@ -152,6 +176,20 @@ fn a_run_writes_the_latency_summary_and_every_stage_reports_zero_loss() {
         assert_eq!(counter(&c, st, "lost"), 0);
         assert_eq!(counter(&c, st, "restarts"), 0);
     }
+    // run.mcap holds every raw sample: each IMU increment (the first row only opens the
+    // first interval), odometer row and AGM passage of the run folder.
+    let data_rows = |f: &str| {
+        let text = std::fs::read_to_string(run.join(f)).unwrap();
+        text.lines()
+            .filter(|l| !l.trim().is_empty() && !l.starts_with('#'))
+            .count() as u64
+            - 1
+    };
+    let recorded = mcap_counts(&out.join("run.mcap"));
+    assert_eq!(recorded["/imu"], data_rows("imu.csv") - 1);
+    assert_eq!(recorded["/odometer"], data_rows("odometer.csv"));
+    assert_eq!(recorded["/agm"], data_rows("agm.csv"));
+    assert!(recorded["/agm"] > 0, "the scenario has AGMs");
     assert!(
         !r.stderr.contains("messages lost") && !r.stderr.contains("recovered"),
         "a clean run logs no loss or recovery: {}",

@@ -136,16 +136,29 @@ fn power_cut_leaves_mcap_readable_to_its_last_chunk_and_no_half_written_csv() {
     let opts = mcap::read::Options::IgnoreEndMagic;
     let mut messages = 0u64;
     let mut last_ns = 0u64;
+    // Per channel: the raw samples of an epoch go in after its forward row, and the
+    // smoothed rows are a lag late, so only each channel's own times are monotone.
+    let mut last_of_topic = std::collections::BTreeMap::<String, u64>::new();
     for m in mcap::MessageStream::new_with_options(&buf, opts.into()).unwrap() {
         match m {
             Ok(m) => {
-                assert!(m.log_time >= last_ns, "log times go back in the recovered part");
-                last_ns = m.log_time;
+                let last = last_of_topic.entry(m.channel.topic.clone()).or_insert(0);
+                assert!(
+                    m.log_time >= *last,
+                    "log times of {} go back in the recovered part",
+                    m.channel.topic
+                );
+                *last = m.log_time;
+                last_ns = last_ns.max(m.log_time);
                 messages += 1;
             }
             Err(_) => break,
         }
     }
+    assert!(
+        last_of_topic.contains_key("/imu"),
+        "the raw IMU is in the recovered part"
+    );
     assert!(
         messages >= 1,
         "no message readable from the cut run.mcap ({} bytes)",

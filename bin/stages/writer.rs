@@ -1,23 +1,33 @@
-//! Writer adapter: result rows into the files of the result folder and `run.mcap`; at
-//! the end the findings are positioned on the best track and the centreline and the
-//! pipe tally are written. With `--live` the recording's channels are also served as a
-//! Foxglove WebSocket; during a live or paced run the forward states feed the operator's
-//! status line (`crate::operator`).
+//! Writer adapter: result rows into the files of the result folder and `run.mcap`, and
+//! the raw sensor streams (ingest's IMU, odometer and AGM outputs, taps) into `run.mcap`
+//! in an order fixed by the data (`RawInputOrder`); at the end the findings are
+//! positioned on the best track and the centreline and the pipe tally are written. With
+//! `--live` the recording's channels are also served as a Foxglove WebSocket; during a
+//! live or paced run the forward states feed the operator's status line
+//! (`crate::operator`).
 
 use super::StageContext;
 use crate::operator::{p99_ms, StatusPublisher, WriterStatus, WRITER_STATUS};
 use anyhow::{Context, Result};
 use crossbeam_channel::{Receiver, Sender, TryRecvError};
 use hdrhistogram::Histogram;
-use pignav_core::runfolder::{names, write_csv, FeatureRecord, JunctionRow, RunFolder, TrajectoryRow};
+use pignav_core::runfolder::{
+    names, read_all, write_csv, FeatureRecord, JunctionRow, RunFolder, TallyRow, TrajectoryRow,
+};
 use pignav_topology::latency;
-use pignav_topology::messages::{mono_now_ns, row_kind, RowWire, FLAG_FINAL};
+use pignav_topology::messages::{mono_now_ns, row_kind, RowBatch, RowWire, FLAG_FINAL};
 use pignav_topology::{Message, Outputs, StageLogic};
 use pignav_writer::{
-    best_track, position_features, tally_for_result, write_centreline, McapRecorder, ResultWriter, Track,
-    WriterConfig,
+    best_track, position_features, tally_for_result, write_centreline, McapRecorder, RawInput, RawInputOrder,
+    ResultWriter, Track, WriterConfig,
 };
 use std::path::PathBuf;
+
+/// Inputs in the order of the topology's `[[stage]] name = "writer"`.
+const ROWS: usize = 0;
+const IMU: usize = 1;
+const ODOMETER: usize = 2;
+const AGM: usize = 3;
 
 pub struct WriterStage {
     run: RunFolder,
@@ -30,13 +40,18 @@ pub struct WriterStage {
     features: Vec<FeatureRecord>,
     /// Findings outside the distance the track covers, extrapolated from its ends.
     features_extrapolated: u64,
+    /// Raw samples until the rows of a later epoch (`None`: `raw_inputs = false`).
+    raw: Option<RawInputOrder>,
 }
 
-/// One message's rows for the disk side.
-struct DiskBatch {
-    rows: Vec<RowWire>,
-    ingest_mono_ns: u64,
-    is_final: bool,
+/// One message for the disk side.
+enum DiskBatch {
+    Rows {
+        rows: Vec<RowWire>,
+        ingest_mono_ns: u64,
+        is_final: bool,
+    },
+    Raw(Vec<RawInput>),
 }
 
 /// The result files and `run.mcap` with the latency of writing them, inline or on a
@@ -76,13 +91,23 @@ impl Disk {
         Ok(())
     }
 
+    /// Records raw samples (not in the histograms: those time the result rows).
+    fn write_raw(&mut self, raw: &[RawInput]) -> Result<()> {
+        raw.iter().try_for_each(|r| Ok(self.mcap.record_raw(r)?))
+    }
+
     /// Drains the queue every [`DISK_POLL`] instead of waiting on it: a wake-up per
     /// message would have the writer's send wake this thread, which on 2 cores then takes
     /// the core from the real-time path it was meant to get out of.
     fn run(mut self, batches: Receiver<DiskBatch>) -> Result<Disk> {
         loop {
             match batches.try_recv() {
-                Ok(b) => self.write_batch(&b.rows, b.ingest_mono_ns, b.is_final)?,
+                Ok(DiskBatch::Rows {
+                    rows,
+                    ingest_mono_ns,
+                    is_final,
+                }) => self.write_batch(&rows, ingest_mono_ns, is_final)?,
+                Ok(DiskBatch::Raw(raw)) => self.write_raw(&raw)?,
                 Err(TryRecvError::Empty) => std::thread::sleep(DISK_POLL),
                 Err(TryRecvError::Disconnected) => return Ok(self),
             }
@@ -142,11 +167,23 @@ impl DiskSide {
         match self {
             DiskSide::Inline(Some(d)) => d.write_batch(rows, ingest_mono_ns, is_final),
             DiskSide::Inline(None) => anyhow::bail!("writer: rows after the end"),
-            DiskSide::Thread(t) => t.send(DiskBatch {
+            DiskSide::Thread(t) => t.send(DiskBatch::Rows {
                 rows: rows.to_vec(),
                 ingest_mono_ns,
                 is_final,
             }),
+        }
+    }
+
+    /// Records raw samples, or hands them to the thread, behind the rows sent before.
+    fn send_raw(&mut self, raw: Vec<RawInput>) -> Result<()> {
+        if raw.is_empty() {
+            return Ok(());
+        }
+        match self {
+            DiskSide::Inline(Some(d)) => d.write_raw(&raw),
+            DiskSide::Inline(None) => anyhow::bail!("writer: raw inputs after the end"),
+            DiskSide::Thread(t) => t.send(DiskBatch::Raw(raw)),
         }
     }
 
@@ -246,6 +283,7 @@ impl WriterStage {
     pub fn new(ctx: &StageContext) -> Result<Self> {
         let features = ctx.run.features()?;
         let config = ctx.config.writer.clone();
+        let raw = config.mcap.raw_inputs.then(RawInputOrder::new);
         let files = ResultWriter::create(&ctx.out, ctx.smoother != crate::SmootherMode::None)
             .with_context(|| format!("{}: cannot create the result folder", ctx.out.display()))?;
         #[allow(unused_mut)]
@@ -278,11 +316,16 @@ impl WriterStage {
             status,
             features,
             features_extrapolated: 0,
+            raw,
         })
     }
 
     /// Findings, centreline and tally from the finished tracks; then the recording.
     fn finish_outputs(&mut self, out: &mut Outputs<'_>) -> Result<()> {
+        if let Some(raw) = &mut self.raw {
+            let rest = raw.release_all();
+            self.disk.send_raw(rest)?;
+        }
         let Disk {
             files,
             mut mcap,
@@ -304,6 +347,9 @@ impl WriterStage {
         for f in &positioned {
             mcap.record_feature(f)?;
         }
+        for joint in read_all::<TallyRow>(&self.out.join(names::TALLY))? {
+            mcap.record_tally_joint(&joint)?;
+        }
         mcap.record_centreline(&std::fs::read_to_string(&centreline)?)?;
         mcap.finish()?;
         Ok(())
@@ -312,9 +358,40 @@ impl WriterStage {
 
 impl StageLogic for WriterStage {
     fn on_message(&mut self, input: usize, msg: &Message, _out: &mut Outputs<'_>) -> Result<()> {
-        let Message::Rows(batch) = msg else {
-            anyhow::bail!("writer: unexpected {:?} on input {input}", msg.msg_type());
-        };
+        let epoch = msg.header().epoch;
+        match (input, msg) {
+            (ROWS, Message::Rows(batch)) => {
+                if let Some(raw) = &mut self.raw {
+                    let due = raw.release_before(epoch);
+                    self.disk.send_raw(due)?;
+                }
+                return self.on_rows(batch);
+            }
+            (IMU, Message::Imu(b)) => self.hold_raw(epoch, b.increments().map(RawInput::Imu)),
+            (ODOMETER, Message::Odometer(b)) => self.hold_raw(epoch, b.records().map(RawInput::Odometer)),
+            (AGM, Message::Agm(a)) => self.hold_raw(epoch, [RawInput::Agm(a.to_record())]),
+            _ => anyhow::bail!("writer: unexpected {:?} on input {input}", msg.msg_type()),
+        }
+        Ok(())
+    }
+
+    fn on_end(&mut self, out: &mut Outputs<'_>) -> Result<()> {
+        self.finish_outputs(out)
+    }
+
+    fn counters(&self) -> Vec<(String, u64)> {
+        vec![("features_extrapolated".into(), self.features_extrapolated)]
+    }
+}
+
+impl WriterStage {
+    fn hold_raw(&mut self, epoch: u64, samples: impl IntoIterator<Item = RawInput>) {
+        if let Some(raw) = &mut self.raw {
+            raw.push(epoch, samples);
+        }
+    }
+
+    fn on_rows(&mut self, batch: &RowBatch) -> Result<()> {
         let rows = batch.rows();
         if let Some(k) = rows.iter().map(|r| r.kind).find(|k| !row_kind::ALL.contains(k)) {
             anyhow::bail!("writer: unknown row kind {k}");
@@ -333,13 +410,5 @@ impl StageLogic for WriterStage {
             s.after_batch(batch.header.ingest_mono_ns);
         }
         Ok(())
-    }
-
-    fn on_end(&mut self, out: &mut Outputs<'_>) -> Result<()> {
-        self.finish_outputs(out)
-    }
-
-    fn counters(&self) -> Vec<(String, u64)> {
-        vec![("features_extrapolated".into(), self.features_extrapolated)]
     }
 }

@@ -9,11 +9,14 @@
 
 mod features;
 mod geojson;
+mod raw_inputs;
 mod recording;
+mod sensor_pb;
 mod tally;
 
 pub use features::{interpolate_track, position_features, LogDistanceClock};
 pub use geojson::write_centreline;
+pub use raw_inputs::{RawInput, RawInputOrder};
 pub use recording::{
     topics, BiasSnapshot, Innovation, JunctionState, McapConfig, McapError, McapRecorder, McapSummary, Track,
 };

@@ -7,8 +7,10 @@
 //! listed in [`topics`].
 //!
 //! Tracks and AGMs use Foxglove's built-in `foxglove.LocationFix` (protobuf), so the Map
-//! panel draws them; the centreline is a `foxglove.GeoJSON`. Everything else is JSON with a
-//! JSON-schema (`pignav.*`), so the Plot panel can address every field by name.
+//! panel draws them; the centreline is a `foxglove.GeoJSON`. The raw IMU and odometer
+//! streams are protobuf with pignav's own schemas (`sensor_pb`: they are the channels at
+//! the sensor rates). Everything else is JSON with a JSON-schema (`pignav.*`). Either way
+//! the Plot panel addresses every field by name (`/imu.dtheta_rad[2]`).
 //!
 //! Determinism: a message's log time (and publish time) is its acquisition time `t` in ns;
 //! no wall clock is read. Chunks are closed every `flush_every_s` of acquisition time (and
@@ -20,13 +22,15 @@
 //! A write error inside the Foxglove sink is not returned by the logging call; it surfaces
 //! at the next chunk flush or at [`McapRecorder::finish`].
 
+use crate::raw_inputs::RawInput;
+use crate::sensor_pb;
 use foxglove::messages::{location_fix::PositionCovarianceType, GeoJson, LocationFix, Timestamp};
 use foxglove::{
     Channel, ChannelBuilder, Context, McapCompression, McapWriteOptions, McapWriter, McapWriterHandle,
     PartialMetadata, RawChannel, Schema,
 };
 use pignav_core::imu::ImuIncrement;
-use pignav_core::runfolder::{AgmRecord, FeatureOut, JunctionRow, OdometerRecord, TrajectoryRow};
+use pignav_core::runfolder::{AgmRecord, FeatureOut, JunctionRow, OdometerRecord, TallyRow, TrajectoryRow};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::fs::File;
@@ -52,6 +56,7 @@ pub mod topics {
     pub const FINDINGS: &str = "/findings";
     pub const FINDINGS_FIX: &str = "/findings/fix";
     pub const CENTRELINE: &str = "/centreline";
+    pub const TALLY: &str = "/tally";
     pub const LATENCY: &str = "/latency";
 }
 
@@ -70,21 +75,34 @@ pub enum Track {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct McapConfig {
-    /// "zstd" (default), "lz4" or "none".
+    /// "lz4" (default), "zstd" or "none". lz4 because most of a recording is raw IMU
+    /// doubles, which zstd shrinks by 15 % more at 6 × the CPU: a 1 h replay at 1 kHz
+    /// took 10.9 s with zstd, 7.0 s with lz4 and 6.7 s uncompressed (318 / 375 / 495 MB).
     pub compression: String,
+    /// Compression level; 0 (default) is the compressor's own default (zstd 3).
+    pub compression_level: u32,
+    /// zstd worker threads; 0 compresses on the writer's own thread.
+    pub compression_threads: u32,
     /// Uncompressed chunk size that closes a chunk (bytes). Default 1 MiB.
     pub chunk_size_bytes: u64,
     /// A chunk is also closed, and the file flushed, every this many seconds of
     /// acquisition time: the most a killed run can lose. Default 10 s.
     pub flush_every_s: f64,
+    /// Record the raw sensor streams (`/imu`, `/odometer`, `/agm`), as FORMATS.md has it.
+    /// Default true; false leaves the recording with the results only (a 1 h run at 1 kHz:
+    /// ~170 MB of IMU increments less).
+    pub raw_inputs: bool,
 }
 
 impl Default for McapConfig {
     fn default() -> Self {
         Self {
-            compression: "zstd".into(),
+            compression: "lz4".into(),
+            compression_level: 0,
+            compression_threads: 0,
             chunk_size_bytes: 1 << 20,
             flush_every_s: 10.0,
+            raw_inputs: true,
         }
     }
 }
@@ -142,6 +160,7 @@ pub struct JunctionState {
 }
 
 const JSON: &str = "json";
+const PROTOBUF: &str = "protobuf";
 const JSONSCHEMA: &str = "jsonschema";
 
 fn vec3_schema() -> serde_json::Value {
@@ -166,23 +185,6 @@ fn json_schemas() -> BTreeMap<&'static str, (&'static str, Vec<u8>)> {
         "std_n": num, "std_e": num, "std_d": num,
     });
     let mut m = BTreeMap::new();
-    m.insert(
-        topics::IMU,
-        (
-            "pignav.ImuIncrement",
-            object_schema(
-                "pignav.ImuIncrement",
-                json!({"t": num, "dt": num, "dtheta_rad": v3, "dv_mps": v3}),
-            ),
-        ),
-    );
-    m.insert(
-        topics::ODOMETER,
-        (
-            "pignav.Odometer",
-            object_schema("pignav.Odometer", json!({"t": num, "d": nums})),
-        ),
-    );
     for topic in [topics::LIVE_STATE, topics::FORWARD_STATE, topics::SMOOTHED_STATE] {
         m.insert(
             topic,
@@ -245,6 +247,18 @@ fn json_schemas() -> BTreeMap<&'static str, (&'static str, Vec<u8>)> {
         ),
     );
     m.insert(
+        topics::TALLY,
+        (
+            "pignav.TallyJoint",
+            object_schema(
+                "pignav.TallyJoint",
+                json!({"joint": num, "distance": num, "length": num, "lat": num, "lon": num,
+                       "h": num, "heading": num, "pitch": num, "curv_h": num, "curv_v": num,
+                       "bend": {"type": "boolean"}, "strain_pct": num}),
+            ),
+        ),
+    );
+    m.insert(
         topics::LATENCY,
         (
             "pignav.LatencySnapshot",
@@ -260,7 +274,23 @@ fn json_schemas() -> BTreeMap<&'static str, (&'static str, Vec<u8>)> {
 struct Channels {
     fixes: BTreeMap<&'static str, Channel<LocationFix>>,
     centreline: Channel<GeoJson>,
+    imu: Arc<RawChannel>,
+    odometer: Arc<RawChannel>,
     json: BTreeMap<&'static str, Arc<RawChannel>>,
+}
+
+fn raw_channel(
+    ctx: &Arc<Context>,
+    topic: &str,
+    encoding: &str,
+    schema: Schema,
+) -> Result<Arc<RawChannel>, McapError> {
+    ChannelBuilder::new(topic)
+        .context(ctx)
+        .message_encoding(encoding)
+        .schema(schema)
+        .build_raw()
+        .map_err(|e| McapError::Config(format!("channel {topic}: {e}")))
 }
 
 impl Channels {
@@ -281,19 +311,26 @@ impl Channels {
         let centreline = ChannelBuilder::new(topics::CENTRELINE)
             .context(ctx)
             .build::<GeoJson>();
+        let protobuf =
+            |topic, name, data| raw_channel(ctx, topic, PROTOBUF, Schema::new(name, PROTOBUF, data));
+        let imu = protobuf(topics::IMU, sensor_pb::IMU_MESSAGE, sensor_pb::imu_schema())?;
+        let odometer = protobuf(
+            topics::ODOMETER,
+            sensor_pb::ODOMETER_MESSAGE,
+            sensor_pb::odometer_schema(),
+        )?;
         let mut json = BTreeMap::new();
         for (topic, (name, data)) in json_schemas() {
-            let ch = ChannelBuilder::new(topic)
-                .context(ctx)
-                .message_encoding(JSON)
-                .schema(Schema::new(name, JSONSCHEMA, data))
-                .build_raw()
-                .map_err(|e| McapError::Config(format!("channel {topic}: {e}")))?;
-            json.insert(topic, ch);
+            json.insert(
+                topic,
+                raw_channel(ctx, topic, JSON, Schema::new(name, JSONSCHEMA, data))?,
+            );
         }
         Ok(Self {
             fixes,
             centreline,
+            imu,
+            odometer,
             json,
         })
     }
@@ -348,6 +385,8 @@ pub struct McapRecorder {
     messages: u64,
     durable_messages: u64,
     skipped_bad_time: u64,
+    /// Encoding buffer of the protobuf sensor messages, reused.
+    scratch: Vec<u8>,
 }
 
 impl std::fmt::Debug for McapRecorder {
@@ -402,6 +441,8 @@ impl McapRecorder {
         let ctx = Context::new();
         let options = McapWriteOptions::new()
             .compression(compression)
+            .compression_level(config.compression_level)
+            .compression_threads(config.compression_threads)
             .chunk_size(Some(config.chunk_size_bytes.max(1024)));
         let handle = McapWriter::with_options(options)
             .context(&ctx)
@@ -422,6 +463,7 @@ impl McapRecorder {
             messages: 0,
             durable_messages: 0,
             skipped_bad_time: 0,
+            scratch: Vec::with_capacity(128),
         })
     }
 
@@ -525,18 +567,44 @@ impl McapRecorder {
         self.maybe_flush(ns)
     }
 
-    pub fn record_imu(&mut self, inc: &ImuIncrement) -> Result<(), McapError> {
-        let (a, b) = (&inc.dtheta_rad, &inc.dv_mps);
-        let msg = serde_json::json!({
-            "t": inc.t_s, "dt": inc.dt_s,
-            "dtheta_rad": [a.x, a.y, a.z], "dv_mps": [b.x, b.y, b.z],
-        });
-        self.log_json(topics::IMU, inc.t_s, &msg)
+    /// One sample of a raw sensor stream on its channel.
+    pub fn record_raw(&mut self, raw: &RawInput) -> Result<(), McapError> {
+        match raw {
+            RawInput::Imu(i) => self.record_imu(i),
+            RawInput::Odometer(o) => self.record_odometer(o),
+            RawInput::Agm(a) => self.record_agm(a),
+        }
     }
 
+    /// A raw IMU increment on `/imu` (`pignav.ImuIncrement`, protobuf).
+    pub fn record_imu(&mut self, inc: &ImuIncrement) -> Result<(), McapError> {
+        let Some(ns) = self.admit(topics::IMU, inc.t_s) else {
+            return Ok(());
+        };
+        let (a, b) = (&inc.dtheta_rad, &inc.dv_mps);
+        sensor_pb::encode_imu(
+            inc.t_s,
+            inc.dt_s,
+            &[a.x, a.y, a.z],
+            &[b.x, b.y, b.z],
+            &mut self.scratch,
+        );
+        self.channels
+            .imu
+            .log_with_meta(&self.scratch, PartialMetadata::with_log_time(ns));
+        self.maybe_flush(ns)
+    }
+
+    /// A raw odometer row on `/odometer` (`pignav.Odometer`, protobuf).
     pub fn record_odometer(&mut self, rec: &OdometerRecord) -> Result<(), McapError> {
-        let msg = serde_json::json!({"t": rec.t, "d": rec.distances()});
-        self.log_json(topics::ODOMETER, rec.t, &msg)
+        let Some(ns) = self.admit(topics::ODOMETER, rec.t) else {
+            return Ok(());
+        };
+        sensor_pb::encode_odometer(rec.t, rec.distances(), &mut self.scratch);
+        self.channels
+            .odometer
+            .log_with_meta(&self.scratch, PartialMetadata::with_log_time(ns));
+        self.maybe_flush(ns)
     }
 
     /// An AGM passage as a `LocationFix` whose frame is the marker id.
@@ -629,6 +697,18 @@ impl McapRecorder {
             .centreline
             .log_with_meta(&msg, PartialMetadata::with_log_time(ns));
         Ok(())
+    }
+
+    /// One joint of the pipe tally on `/tally`, logged like the centreline at the
+    /// recording's first time: the tally describes the pipe, not a moment of the run.
+    pub fn record_tally_joint(&mut self, j: &TallyRow) -> Result<(), McapError> {
+        let t_s = self.first_ns.unwrap_or(0) as f64 * 1e-9;
+        let msg = serde_json::json!({
+            "joint": j.joint, "distance": j.distance, "length": j.length,
+            "lat": j.lat, "lon": j.lon, "h": j.h, "heading": j.heading, "pitch": j.pitch,
+            "curv_h": j.curv_h, "curv_v": j.curv_v, "bend": j.bend, "strain_pct": j.strain_pct,
+        });
+        self.log_json(topics::TALLY, t_s, &msg)
     }
 
     /// A latency snapshot (any JSON object, e.g. per-stage percentiles) at `t_s`.

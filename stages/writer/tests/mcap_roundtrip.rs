@@ -4,13 +4,37 @@
 use foxglove::messages::LocationFix;
 use nalgebra::Vector3;
 use pignav_core::imu::ImuIncrement;
-use pignav_core::runfolder::{AgmRecord, FeatureOut, JunctionRow, OdometerRecord, TrajectoryRow, MAX_WHEELS};
+use pignav_core::runfolder::{
+    AgmRecord, FeatureOut, JunctionRow, OdometerRecord, TallyRow, TrajectoryRow, MAX_WHEELS,
+};
 use pignav_writer::{topics, BiasSnapshot, Innovation, JunctionState, McapConfig, McapRecorder, Track};
 use prost::Message as _;
 use std::collections::BTreeMap;
 use std::path::Path;
 
 const IMU_N: usize = 500; // 5 s at 100 Hz
+
+/// `/imu` as a reader generated from the embedded `pignav.ImuIncrement` schema sees it.
+#[derive(Clone, PartialEq, prost::Message)]
+struct ImuIncrementPb {
+    #[prost(double, tag = "1")]
+    t: f64,
+    #[prost(double, tag = "2")]
+    dt: f64,
+    #[prost(double, repeated, tag = "3")]
+    dtheta_rad: Vec<f64>,
+    #[prost(double, repeated, tag = "4")]
+    dv_mps: Vec<f64>,
+}
+
+/// `/odometer` (`pignav.Odometer`).
+#[derive(Clone, PartialEq, prost::Message)]
+struct OdometerPb {
+    #[prost(double, tag = "1")]
+    t: f64,
+    #[prost(double, repeated, tag = "2")]
+    d: Vec<f64>,
+}
 
 fn row(t: f64) -> TrajectoryRow {
     TrajectoryRow {
@@ -104,6 +128,21 @@ fn record(path: &Path, config: &McapConfig) -> McapRecorder {
         std_h: 0.5,
     })
     .unwrap();
+    r.record_tally_joint(&TallyRow {
+        joint: 1,
+        distance: 0.4,
+        length: 12.2,
+        lat: 45.0,
+        lon: -75.0,
+        h: 80.0,
+        heading: 0.5,
+        pitch: -0.1,
+        curv_h: 0.2,
+        curv_v: 0.0,
+        bend: false,
+        strain_pct: 0.0017,
+    })
+    .unwrap();
     r.record_latency(
         4.0,
         &serde_json::json!({"t": 4.0, "stages": {"filter": {"p99_us": 120}}}),
@@ -137,6 +176,7 @@ fn expected_counts() -> BTreeMap<&'static str, u64> {
         (topics::FINDINGS, 1),
         (topics::FINDINGS_FIX, 1),
         (topics::CENTRELINE, 1),
+        (topics::TALLY, 1),
         (topics::LATENCY, 1),
     ])
 }
@@ -201,7 +241,18 @@ fn channels_schemas_and_counts_read_back_exactly() {
     assert_eq!(by_topic[topics::CENTRELINE].1, "foxglove.GeoJSON");
     for (topic, name) in [
         (topics::IMU, "pignav.ImuIncrement"),
+        (topics::ODOMETER, "pignav.Odometer"),
+    ] {
+        let (_, n, e, m) = &by_topic[topic];
+        assert_eq!(
+            (n.as_str(), e.as_str(), m.as_str()),
+            (name, "protobuf", "protobuf"),
+            "{topic}"
+        );
+    }
+    for (topic, name) in [
         (topics::SMOOTHED_STATE, "pignav.NavState"),
+        (topics::TALLY, "pignav.TallyJoint"),
         (topics::BIASES, "pignav.Biases"),
         (topics::INNOVATIONS, "pignav.Innovation"),
         (topics::JUNCTION_STATE, "pignav.JunctionState"),
@@ -213,14 +264,13 @@ fn channels_schemas_and_counts_read_back_exactly() {
             "{topic}"
         );
     }
-    // The JSON schemas are valid JSON objects naming their fields.
-    let imu_schema = s
-        .schemas
-        .values()
-        .find(|x| x.name == "pignav.ImuIncrement")
-        .unwrap();
-    let v: serde_json::Value = serde_json::from_slice(&imu_schema.data).unwrap();
-    assert!(v["properties"]["dtheta_rad"].is_object());
+    // The protobuf schemas are FileDescriptorSets declaring the message; the JSON schemas
+    // valid JSON objects naming their fields.
+    let schema = |name: &str| &s.schemas.values().find(|x| x.name == name).unwrap().data;
+    let set = prost_types::FileDescriptorSet::decode(&schema("pignav.ImuIncrement")[..]).unwrap();
+    assert_eq!(set.file[0].message_type[0].field[2].name(), "dtheta_rad");
+    let v: serde_json::Value = serde_json::from_slice(schema("pignav.NavState")).unwrap();
+    assert!(v["properties"]["heading"].is_object());
     assert_eq!(stats.message_start_time, 10_000_000);
     assert_eq!(stats.message_end_time, 5_000_000_000);
 }
@@ -238,12 +288,17 @@ fn messages_carry_acquisition_time_and_payloads() {
         assert_eq!(m.publish_time, m.log_time);
         match m.channel.topic.as_str() {
             topics::IMU => {
-                let v: serde_json::Value = serde_json::from_slice(&m.data).unwrap();
-                let t = v["t"].as_f64().unwrap();
-                assert_eq!(m.log_time, (t * 1e9).round() as u64);
-                assert_eq!(v["dv_mps"][2].as_f64(), Some(-0.098));
+                let v = ImuIncrementPb::decode(&m.data[..]).unwrap();
+                assert_eq!(m.log_time, (v.t * 1e9).round() as u64);
+                assert_eq!((v.dt, v.dv_mps[2]), (0.01, -0.098));
+                assert_eq!(v.dtheta_rad, vec![1e-5, 0.0, v.t * 1e-6]);
                 imu_seen += 1;
             }
+            topics::ODOMETER => {
+                let v = OdometerPb::decode(&m.data[..]).unwrap();
+                assert_eq!(v.d, vec![v.t * 2.0, v.t * 2.01], "the two wheels, no padding");
+            }
+            topics::TALLY => assert_eq!(m.log_time, 10_000_000, "tally at the first time"),
             topics::SMOOTHED_FIX if m.log_time == 2_000_000_000 => {
                 let f = LocationFix::decode(&m.data[..]).unwrap();
                 let r = row(2.0);
