@@ -20,6 +20,7 @@ pub use raw_inputs::{RawInput, RawInputOrder};
 pub use recording::{
     topics, BiasSnapshot, Innovation, JunctionState, McapConfig, McapError, McapRecorder, McapSummary, Track,
 };
+pub use sensor_pb::{ImuIncrementMsg, OdometerMsg};
 pub use tally::{
     build_tally, tally_for_result, welds_from_junctions, write_tally, TallyConfig, TallySummary, Weld,
 };

@@ -70,6 +70,29 @@ pub fn odometer_schema() -> Vec<u8> {
     descriptor_set(ODOMETER_MESSAGE, &ODOMETER_FIELDS)
 }
 
+/// `pignav.ImuIncrement` as a reader generated from the embedded schema declares it (the
+/// encoder above writes the same fields without building one).
+#[derive(Clone, PartialEq, prost::Message)]
+pub struct ImuIncrementMsg {
+    #[prost(double, tag = "1")]
+    pub t: f64,
+    #[prost(double, tag = "2")]
+    pub dt: f64,
+    #[prost(double, repeated, tag = "3")]
+    pub dtheta_rad: Vec<f64>,
+    #[prost(double, repeated, tag = "4")]
+    pub dv_mps: Vec<f64>,
+}
+
+/// `pignav.Odometer` as a generated reader declares it.
+#[derive(Clone, PartialEq, prost::Message)]
+pub struct OdometerMsg {
+    #[prost(double, tag = "1")]
+    pub t: f64,
+    #[prost(double, repeated, tag = "2")]
+    pub d: Vec<f64>,
+}
+
 /// Length of a packed repeated double field of `n` values.
 fn packed_len(tag: u32, n: usize) -> usize {
     key_len(tag) + encoded_len_varint(8 * n as u64) + 8 * n
@@ -98,26 +121,6 @@ mod tests {
     use super::*;
     use prost_types::FileDescriptorSet;
 
-    /// What a reader generated from the embedded schema would declare.
-    #[derive(Clone, PartialEq, prost::Message)]
-    struct Imu {
-        #[prost(double, tag = "1")]
-        t: f64,
-        #[prost(double, tag = "2")]
-        dt: f64,
-        #[prost(double, repeated, tag = "3")]
-        dtheta_rad: Vec<f64>,
-        #[prost(double, repeated, tag = "4")]
-        dv_mps: Vec<f64>,
-    }
-    #[derive(Clone, PartialEq, prost::Message)]
-    struct Odometer {
-        #[prost(double, tag = "1")]
-        t: f64,
-        #[prost(double, repeated, tag = "2")]
-        d: Vec<f64>,
-    }
-
     #[test]
     fn imu_and_odometer_decode_bit_for_bit_with_a_generated_reader() {
         let mut buf = Vec::new();
@@ -127,7 +130,7 @@ mod tests {
         );
         encode_imu(60.003, 0.001, &dth, &dv, &mut buf);
         assert_eq!(buf.len(), 70, "2 × (key + 8) + 2 × (key + len + 24)");
-        let m = Imu::decode(buf.as_slice()).unwrap();
+        let m = ImuIncrementMsg::decode(buf.as_slice()).unwrap();
         assert_eq!(
             (m.t.to_bits(), m.dt.to_bits()),
             (60.003f64.to_bits(), 0.001f64.to_bits())
@@ -141,7 +144,7 @@ mod tests {
             dv.map(f64::to_bits)
         );
         encode_odometer(12.5, &[1.25, 1.5, 1.75], &mut buf);
-        let o = Odometer::decode(buf.as_slice()).unwrap();
+        let o = OdometerMsg::decode(buf.as_slice()).unwrap();
         assert_eq!((o.t, o.d), (12.5, vec![1.25, 1.5, 1.75]));
     }
 

@@ -7,34 +7,15 @@ use pignav_core::imu::ImuIncrement;
 use pignav_core::runfolder::{
     AgmRecord, FeatureOut, JunctionRow, OdometerRecord, TallyRow, TrajectoryRow, MAX_WHEELS,
 };
-use pignav_writer::{topics, BiasSnapshot, Innovation, JunctionState, McapConfig, McapRecorder, Track};
+use pignav_writer::{
+    topics, BiasSnapshot, ImuIncrementMsg, Innovation, JunctionState, McapConfig, McapRecorder, OdometerMsg,
+    Track,
+};
 use prost::Message as _;
 use std::collections::BTreeMap;
 use std::path::Path;
 
 const IMU_N: usize = 500; // 5 s at 100 Hz
-
-/// `/imu` as a reader generated from the embedded `pignav.ImuIncrement` schema sees it.
-#[derive(Clone, PartialEq, prost::Message)]
-struct ImuIncrementPb {
-    #[prost(double, tag = "1")]
-    t: f64,
-    #[prost(double, tag = "2")]
-    dt: f64,
-    #[prost(double, repeated, tag = "3")]
-    dtheta_rad: Vec<f64>,
-    #[prost(double, repeated, tag = "4")]
-    dv_mps: Vec<f64>,
-}
-
-/// `/odometer` (`pignav.Odometer`).
-#[derive(Clone, PartialEq, prost::Message)]
-struct OdometerPb {
-    #[prost(double, tag = "1")]
-    t: f64,
-    #[prost(double, repeated, tag = "2")]
-    d: Vec<f64>,
-}
 
 fn row(t: f64) -> TrajectoryRow {
     TrajectoryRow {
@@ -239,28 +220,21 @@ fn channels_schemas_and_counts_read_back_exactly() {
         assert_eq!((n, e, m), (&fix.0, &fix.1, &fix.2), "{topic}");
     }
     assert_eq!(by_topic[topics::CENTRELINE].1, "foxglove.GeoJSON");
-    for (topic, name) in [
-        (topics::IMU, "pignav.ImuIncrement"),
-        (topics::ODOMETER, "pignav.Odometer"),
+    const PB: (&str, &str) = ("protobuf", "protobuf");
+    const JSON: (&str, &str) = ("jsonschema", "json");
+    for (topic, name, (schema_encoding, message_encoding)) in [
+        (topics::IMU, "pignav.ImuIncrement", PB),
+        (topics::ODOMETER, "pignav.Odometer", PB),
+        (topics::SMOOTHED_STATE, "pignav.NavState", JSON),
+        (topics::TALLY, "pignav.TallyJoint", JSON),
+        (topics::BIASES, "pignav.Biases", JSON),
+        (topics::INNOVATIONS, "pignav.Innovation", JSON),
+        (topics::JUNCTION_STATE, "pignav.JunctionState", JSON),
     ] {
         let (_, n, e, m) = &by_topic[topic];
         assert_eq!(
             (n.as_str(), e.as_str(), m.as_str()),
-            (name, "protobuf", "protobuf"),
-            "{topic}"
-        );
-    }
-    for (topic, name) in [
-        (topics::SMOOTHED_STATE, "pignav.NavState"),
-        (topics::TALLY, "pignav.TallyJoint"),
-        (topics::BIASES, "pignav.Biases"),
-        (topics::INNOVATIONS, "pignav.Innovation"),
-        (topics::JUNCTION_STATE, "pignav.JunctionState"),
-    ] {
-        let (_, n, e, m) = &by_topic[topic];
-        assert_eq!(
-            (n.as_str(), e.as_str(), m.as_str()),
-            (name, "jsonschema", "json"),
+            (name, schema_encoding, message_encoding),
             "{topic}"
         );
     }
@@ -288,14 +262,14 @@ fn messages_carry_acquisition_time_and_payloads() {
         assert_eq!(m.publish_time, m.log_time);
         match m.channel.topic.as_str() {
             topics::IMU => {
-                let v = ImuIncrementPb::decode(&m.data[..]).unwrap();
+                let v = ImuIncrementMsg::decode(&m.data[..]).unwrap();
                 assert_eq!(m.log_time, (v.t * 1e9).round() as u64);
                 assert_eq!((v.dt, v.dv_mps[2]), (0.01, -0.098));
                 assert_eq!(v.dtheta_rad, vec![1e-5, 0.0, v.t * 1e-6]);
                 imu_seen += 1;
             }
             topics::ODOMETER => {
-                let v = OdometerPb::decode(&m.data[..]).unwrap();
+                let v = OdometerMsg::decode(&m.data[..]).unwrap();
                 assert_eq!(v.d, vec![v.t * 2.0, v.t * 2.01], "the two wheels, no padding");
             }
             topics::TALLY => assert_eq!(m.log_time, 10_000_000, "tally at the first time"),
