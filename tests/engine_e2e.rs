@@ -79,6 +79,38 @@ fn results_do_not_depend_on_how_the_imu_stream_is_cut_into_messages() {
     assert_same_results(&whole, &cut, "7-sample IMU messages vs whole epochs");
 }
 
+#[test]
+fn a_results_only_recording_changes_nothing_but_run_mcap() {
+    // `[writer.mcap] raw_inputs = false`: the taps still run, the recording skips them.
+    let _g = serial();
+    let dir = tempfile::tempdir().unwrap();
+    let run = simulate(dir.path(), "e2e_scenario.toml", 14);
+    let config = dir.path().join("results-only.toml");
+    std::fs::write(&config, "[writer.mcap]\nraw_inputs = false\n").unwrap();
+    let (full, lean) = (dir.path().join("full"), dir.path().join("lean"));
+    run_ok(&run, &full, "threads", &["--quiet"], LIMIT);
+    run_ok(
+        &run,
+        &lean,
+        "threads",
+        &["--quiet", "--config", config.to_str().unwrap()],
+        LIMIT,
+    );
+    for f in RESULT_FILES.iter().filter(|f| **f != "run.mcap") {
+        let read = |d: &std::path::Path| std::fs::read(d.join(f)).unwrap();
+        assert_eq!(read(&full), read(&lean), "{f}");
+    }
+    let (with, without) = (
+        mcap_counts(&full.join("run.mcap")),
+        mcap_counts(&lean.join("run.mcap")),
+    );
+    for raw in ["/imu", "/odometer", "/agm"] {
+        assert!(with[raw] > 0, "{raw} in the default recording");
+        assert!(!without.contains_key(raw), "{raw} in the results-only recording");
+    }
+    assert_eq!(with["/forward/fix"], without["/forward/fix"]);
+}
+
 /// Messages per topic of a finished MCAP file (its summary's statistics).
 fn mcap_counts(path: &std::path::Path) -> std::collections::BTreeMap<String, u64> {
     let buf = std::fs::read(path).unwrap();
