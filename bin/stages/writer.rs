@@ -29,6 +29,36 @@ const IMU: usize = 1;
 const ODOMETER: usize = 2;
 const AGM: usize = 3;
 
+/// Name of `run.mcap`'s metadata record describing the run.
+const RUN_METADATA: &str = "pignav.run";
+
+/// What the recording says of its run: the run folder's `run.toml` (its sensor specs and
+/// references) as read, and what produced it. No path or clock: the same input gives the
+/// same bytes wherever it lies.
+fn run_metadata(ctx: &StageContext) -> Result<std::collections::BTreeMap<String, String>> {
+    let run_toml = ctx.run.path(names::RUN_TOML);
+    let text =
+        std::fs::read_to_string(&run_toml).with_context(|| format!("{}: cannot read", run_toml.display()))?;
+    Ok([
+        ("run.toml".to_string(), text),
+        (
+            "pignav_version".to_string(),
+            env!("CARGO_PKG_VERSION").to_string(),
+        ),
+        ("smoother".to_string(), smoother_name(ctx.smoother)),
+        ("junction_holds".to_string(), ctx.junctions.to_string()),
+    ]
+    .into())
+}
+
+/// The `--smoother` value as written on the command line.
+fn smoother_name(mode: crate::SmootherMode) -> String {
+    use clap::ValueEnum;
+    mode.to_possible_value()
+        .map(|v| v.get_name().to_string())
+        .unwrap_or_default()
+}
+
 pub struct WriterStage {
     run: RunFolder,
     out: PathBuf,
@@ -286,8 +316,8 @@ impl WriterStage {
         let raw = config.mcap.raw_inputs.then(RawInputOrder::new);
         let files = ResultWriter::create(&ctx.out, ctx.smoother != crate::SmootherMode::None)
             .with_context(|| format!("{}: cannot create the result folder", ctx.out.display()))?;
-        #[allow(unused_mut)]
         let mut mcap = McapRecorder::create_with(&ctx.out.join(names::MCAP), &config.mcap)?;
+        mcap.record_metadata(RUN_METADATA, run_metadata(ctx)?)?;
         let live = ctx.config.operator.live;
         crate::operator::check_live(live)?;
         #[cfg(feature = "live")]

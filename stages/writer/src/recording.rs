@@ -711,6 +711,21 @@ impl McapRecorder {
         self.log_json(topics::TALLY, t_s, &msg)
     }
 
+    /// An MCAP metadata record (`name`, key-value strings), e.g. the run's `run.toml`.
+    pub fn record_metadata(
+        &mut self,
+        name: &str,
+        entries: BTreeMap<String, String>,
+    ) -> Result<(), McapError> {
+        if let Some(h) = &self.handle {
+            h.write_metadata(name, entries).map_err(|e| McapError::Io {
+                path: self.path.clone(),
+                message: e.to_string(),
+            })?;
+        }
+        Ok(())
+    }
+
     /// A latency snapshot (any JSON object, e.g. per-stage percentiles) at `t_s`.
     pub fn record_latency(&mut self, t_s: f64, snapshot: &serde_json::Value) -> Result<(), McapError> {
         self.log_json(topics::LATENCY, t_s, snapshot)
