@@ -215,6 +215,10 @@ pub fn run(args: &RunArgs, quiet: bool) -> Result<()> {
         Mode::Processes => {
             let mut cmd = StageCommand::new(std::env::current_exe()?);
             cmd.args.extend(stage_args(p));
+            if quiet {
+                // The stages log on their own stderr: --quiet must reach them too.
+                cmd.args.push("--quiet".to_owned());
+            }
             let mut cfg = SupervisorConfig::new(&run_id(), cmd);
             cfg.timeout = Duration::from_secs(24 * 3600);
             if status.is_some() {

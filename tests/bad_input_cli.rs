@@ -620,3 +620,24 @@ fn a_hold_margin_the_feedback_delay_cannot_cover_is_refused_instead_of_deadlocki
          would deadlock",
     );
 }
+
+#[test]
+fn quiet_silences_the_stage_processes_too() {
+    // A recovery every stage process would log (an odometer row written twice), in
+    // processes mode: with --quiet nothing but errors may reach stderr, and there are none.
+    let dir = tempfile::tempdir().unwrap();
+    let run = simulate(dir.path(), "bad_input_base.toml", 5);
+    let mut l = lines(&run, "odometer.csv");
+    l.insert(100, l[99].clone());
+    write(&run, "odometer.csv", &l);
+    let out = dir.path().join("out");
+    let r = run_to_end(
+        run_cmd(&run, &out, "processes", &["--quiet"]),
+        dir.path(),
+        "run",
+        LIMIT,
+    );
+    assert!(r.status.success(), "{}", r.stderr);
+    assert_eq!(r.stderr.trim(), "", "--quiet: only errors on stderr");
+    assert_eq!(counter(&counters(&out), "ingest", "odometer_same_time_rows"), 1);
+}
