@@ -70,18 +70,22 @@ pub struct WriterStage {
     features: Vec<FeatureRecord>,
     /// Findings outside the distance the track covers, extrapolated from its ends.
     features_extrapolated: u64,
-    /// Raw samples until the rows of a later epoch (`None`: `raw_inputs = false`).
-    raw: Option<RawInputOrder>,
+    /// Record the raw sensor streams (`[writer.mcap] raw_inputs`).
+    raw_inputs: bool,
 }
 
 /// One message for the disk side.
 enum DiskBatch {
     Rows {
         rows: Vec<RowWire>,
+        epoch: u64,
         ingest_mono_ns: u64,
         is_final: bool,
     },
-    Raw(Vec<RawInput>),
+    Raw {
+        epoch: u64,
+        samples: Vec<RawInput>,
+    },
 }
 
 /// The result files and `run.mcap` with the latency of writing them, inline or on a
@@ -91,6 +95,9 @@ enum DiskBatch {
 struct Disk {
     files: ResultWriter,
     mcap: McapRecorder,
+    /// Raw samples until the rows of a later epoch (`None`: `raw_inputs = false`). Ordered
+    /// here, on the disk side, so the real-time path only hands them over.
+    raw: Option<RawInputOrder>,
     /// Per message: the time to write its rows, and its age once they are written.
     service_ns: Histogram<u64>,
     age_ns: Histogram<u64>,
@@ -121,9 +128,23 @@ impl Disk {
         Ok(())
     }
 
-    /// Records raw samples (not in the histograms: those time the result rows).
-    fn write_raw(&mut self, raw: &[RawInput]) -> Result<()> {
-        raw.iter().try_for_each(|r| Ok(self.mcap.record_raw(r)?))
+    /// Holds one message's raw samples until the rows of a later epoch.
+    fn hold_raw(&mut self, epoch: u64, samples: Vec<RawInput>) {
+        if let Some(raw) = &mut self.raw {
+            raw.push(epoch, samples);
+        }
+    }
+
+    /// Records the raw samples of the epochs before `epoch` (not in the histograms: those
+    /// time the result rows).
+    fn write_raw_before(&mut self, epoch: u64) -> Result<()> {
+        let Some(raw) = &mut self.raw else {
+            return Ok(());
+        };
+        for r in raw.release_before(epoch) {
+            self.mcap.record_raw(&r)?;
+        }
+        Ok(())
     }
 
     /// Drains the queue every [`DISK_POLL`] instead of waiting on it: a wake-up per
@@ -134,17 +155,25 @@ impl Disk {
             match batches.try_recv() {
                 Ok(DiskBatch::Rows {
                     rows,
+                    epoch,
                     ingest_mono_ns,
                     is_final,
-                }) => self.write_batch(&rows, ingest_mono_ns, is_final)?,
-                Ok(DiskBatch::Raw(raw)) => self.write_raw(&raw)?,
+                }) => self.write_batch(&rows, epoch, ingest_mono_ns, is_final)?,
+                Ok(DiskBatch::Raw { epoch, samples }) => self.hold_raw(epoch, samples),
                 Err(TryRecvError::Empty) => std::thread::sleep(DISK_POLL),
                 Err(TryRecvError::Disconnected) => return Ok(self),
             }
         }
     }
 
-    fn write_batch(&mut self, rows: &[RowWire], ingest_mono_ns: u64, is_final: bool) -> Result<()> {
+    fn write_batch(
+        &mut self,
+        rows: &[RowWire],
+        epoch: u64,
+        ingest_mono_ns: u64,
+        is_final: bool,
+    ) -> Result<()> {
+        self.write_raw_before(epoch)?;
         let t0 = mono_now_ns();
         self.write(rows)?;
         let t1 = mono_now_ns();
@@ -193,27 +222,28 @@ impl DiskSide {
     }
 
     /// Writes one message's rows, or hands them to the thread (a copy only then).
-    fn send(&mut self, rows: &[RowWire], ingest_mono_ns: u64, is_final: bool) -> Result<()> {
+    fn send(&mut self, rows: &[RowWire], epoch: u64, ingest_mono_ns: u64, is_final: bool) -> Result<()> {
         match self {
-            DiskSide::Inline(Some(d)) => d.write_batch(rows, ingest_mono_ns, is_final),
+            DiskSide::Inline(Some(d)) => d.write_batch(rows, epoch, ingest_mono_ns, is_final),
             DiskSide::Inline(None) => anyhow::bail!("writer: rows after the end"),
             DiskSide::Thread(t) => t.send(DiskBatch::Rows {
                 rows: rows.to_vec(),
+                epoch,
                 ingest_mono_ns,
                 is_final,
             }),
         }
     }
 
-    /// Records raw samples, or hands them to the thread, behind the rows sent before.
-    fn send_raw(&mut self, raw: Vec<RawInput>) -> Result<()> {
-        if raw.is_empty() {
-            return Ok(());
-        }
+    /// Hands one message's raw samples to the disk side, behind what was sent before.
+    fn send_raw(&mut self, epoch: u64, samples: Vec<RawInput>) -> Result<()> {
         match self {
-            DiskSide::Inline(Some(d)) => d.write_raw(&raw),
+            DiskSide::Inline(Some(d)) => {
+                d.hold_raw(epoch, samples);
+                Ok(())
+            }
             DiskSide::Inline(None) => anyhow::bail!("writer: raw inputs after the end"),
-            DiskSide::Thread(t) => t.send(DiskBatch::Raw(raw)),
+            DiskSide::Thread(t) => t.send(DiskBatch::Raw { epoch, samples }),
         }
     }
 
@@ -313,7 +343,7 @@ impl WriterStage {
     pub fn new(ctx: &StageContext) -> Result<Self> {
         let features = ctx.run.features()?;
         let config = ctx.config.writer.clone();
-        let raw = config.mcap.raw_inputs.then(RawInputOrder::new);
+        let raw_inputs = config.mcap.raw_inputs;
         let files = ResultWriter::create(&ctx.out, ctx.smoother != crate::SmootherMode::None)
             .with_context(|| format!("{}: cannot create the result folder", ctx.out.display()))?;
         let mut mcap = McapRecorder::create_with(&ctx.out.join(names::MCAP), &config.mcap)?;
@@ -334,6 +364,7 @@ impl WriterStage {
         let disk = Disk {
             files,
             mcap,
+            raw: raw_inputs.then(RawInputOrder::new),
             service_ns: latency::histogram(),
             age_ns: latency::histogram(),
         };
@@ -346,22 +377,21 @@ impl WriterStage {
             status,
             features,
             features_extrapolated: 0,
-            raw,
+            raw_inputs,
         })
     }
 
     /// Findings, centreline and tally from the finished tracks; then the recording.
     fn finish_outputs(&mut self, out: &mut Outputs<'_>) -> Result<()> {
-        if let Some(raw) = &mut self.raw {
-            let rest = raw.release_all();
-            self.disk.send_raw(rest)?;
-        }
+        let mut disk = self.disk.join()?;
+        disk.write_raw_before(u64::MAX)?;
         let Disk {
             files,
             mut mcap,
             service_ns,
             age_ns,
-        } = self.disk.join()?;
+            ..
+        } = disk;
         out.add_latency("disk_service", &service_ns);
         out.add_latency("disk_age", &age_ns);
         files.finish()?;
@@ -390,19 +420,14 @@ impl StageLogic for WriterStage {
     fn on_message(&mut self, input: usize, msg: &Message, _out: &mut Outputs<'_>) -> Result<()> {
         let epoch = msg.header().epoch;
         match (input, msg) {
-            (ROWS, Message::Rows(batch)) => {
-                if let Some(raw) = &mut self.raw {
-                    let due = raw.release_before(epoch);
-                    self.disk.send_raw(due)?;
-                }
-                return self.on_rows(batch);
+            (ROWS, Message::Rows(batch)) => self.on_rows(batch),
+            (IMU, Message::Imu(b)) => self.send_raw(epoch, || b.increments().map(RawInput::Imu).collect()),
+            (ODOMETER, Message::Odometer(b)) => {
+                self.send_raw(epoch, || b.records().map(RawInput::Odometer).collect())
             }
-            (IMU, Message::Imu(b)) => self.hold_raw(epoch, b.increments().map(RawInput::Imu)),
-            (ODOMETER, Message::Odometer(b)) => self.hold_raw(epoch, b.records().map(RawInput::Odometer)),
-            (AGM, Message::Agm(a)) => self.hold_raw(epoch, [RawInput::Agm(a.to_record())]),
+            (AGM, Message::Agm(a)) => self.send_raw(epoch, || vec![RawInput::Agm(a.to_record())]),
             _ => anyhow::bail!("writer: unexpected {:?} on input {input}", msg.msg_type()),
         }
-        Ok(())
     }
 
     fn on_end(&mut self, out: &mut Outputs<'_>) -> Result<()> {
@@ -415,10 +440,12 @@ impl StageLogic for WriterStage {
 }
 
 impl WriterStage {
-    fn hold_raw(&mut self, epoch: u64, samples: impl IntoIterator<Item = RawInput>) {
-        if let Some(raw) = &mut self.raw {
-            raw.push(epoch, samples);
+    /// One tap message's samples to the disk side (built only when they are recorded).
+    fn send_raw(&mut self, epoch: u64, samples: impl FnOnce() -> Vec<RawInput>) -> Result<()> {
+        if self.raw_inputs {
+            self.disk.send_raw(epoch, samples())?;
         }
+        Ok(())
     }
 
     fn on_rows(&mut self, batch: &RowBatch) -> Result<()> {
@@ -433,6 +460,7 @@ impl WriterStage {
         }
         self.disk.send(
             rows,
+            batch.header.epoch,
             batch.header.ingest_mono_ns,
             batch.header.flags & FLAG_FINAL != 0,
         )?;
