@@ -107,6 +107,17 @@ pub enum SmootherMode {
     Full,
 }
 
+impl SmootherMode {
+    /// The value as `--smoother` takes it.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            SmootherMode::None => "none",
+            SmootherMode::FixedLag => "fixed-lag",
+            SmootherMode::Full => "full",
+        }
+    }
+}
+
 fn init_logging(quiet: bool) {
     let default = if quiet { "error" } else { "warn" };
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()

@@ -138,12 +138,7 @@ fn stage_args(args: &PipelineArgs) -> Vec<String> {
             Speed::Factor(f) => f.to_string(),
         },
         "--smoother".to_owned(),
-        match args.smoother {
-            SmootherMode::None => "none",
-            SmootherMode::FixedLag => "fixed-lag",
-            SmootherMode::Full => "full",
-        }
-        .to_owned(),
+        args.smoother.as_str().to_owned(),
     ];
     if let Some(c) = &args.config {
         v.extend(["--config".to_owned(), c.display().to_string()]);

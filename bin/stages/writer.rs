@@ -45,18 +45,10 @@ fn run_metadata(ctx: &StageContext) -> Result<std::collections::BTreeMap<String,
             "pignav_version".to_string(),
             env!("CARGO_PKG_VERSION").to_string(),
         ),
-        ("smoother".to_string(), smoother_name(ctx.smoother)),
+        ("smoother".to_string(), ctx.smoother.as_str().to_string()),
         ("junction_holds".to_string(), ctx.junctions.to_string()),
     ]
     .into())
-}
-
-/// The `--smoother` value as written on the command line.
-fn smoother_name(mode: crate::SmootherMode) -> String {
-    use clap::ValueEnum;
-    mode.to_possible_value()
-        .map(|v| v.get_name().to_string())
-        .unwrap_or_default()
 }
 
 pub struct WriterStage {
