@@ -89,8 +89,8 @@ pub struct McapConfig {
     /// acquisition time: the most a killed run can lose. Default 10 s.
     pub flush_every_s: f64,
     /// Record the raw sensor streams (`/imu`, `/odometer`, `/agm`), as FORMATS.md has it.
-    /// Default true; false leaves the recording with the results only (a 1 h run at 1 kHz:
-    /// ~170 MB of IMU increments less).
+    /// Default true; false leaves the recording with the results only (a 1 h run at 1 kHz
+    /// with lz4: 19 MB instead of 375 MB).
     pub raw_inputs: bool,
 }
 
