@@ -96,7 +96,16 @@ fn min_feedback_delay(config: &PignavConfig) -> u64 {
 }
 
 fn context(args: &PipelineArgs, topo: &Topology) -> Result<StageContext> {
-    let run = RunFolder::open(&args.input)?;
+    let mut run = RunFolder::open(&args.input)?;
+    // Every stage process opens the folder and cuts the period alike. Live, the sensor
+    // stream is not there yet to check: run.toml is taken at its word.
+    let early_launch = match args.udp {
+        Some(_) => None,
+        None => run.early_launch()?,
+    };
+    if let Some(e) = &early_launch {
+        run.config.start.static_s = e.static_s;
+    }
     let mut config = PignavConfig::load(args.config.as_deref())?;
     let (delay, needed) = (feedback_delay(topo), min_feedback_delay(&config));
     if delay < needed {
@@ -123,6 +132,7 @@ fn context(args: &PipelineArgs, topo: &Topology) -> Result<StageContext> {
         junctions: !args.no_junctions,
         delay_epochs: delay,
         udp: args.udp,
+        early_launch,
     })
 }
 
@@ -180,6 +190,9 @@ pub fn run(args: &RunArgs, quiet: bool) -> Result<()> {
     // Once here, not in every stage process that opens the folder too.
     for key in &ctx.run.unknown_keys {
         tracing::warn!("{key}");
+    }
+    if let Some(e) = &ctx.early_launch {
+        tracing::warn!("{}: {e}", ctx.run.path(names::RUN_TOML).display());
     }
     // Before any stage starts: stage threads and processes inherit the CPU set.
     pin_to_cpus(&ctx.config.engine.cpus).context("pignav.toml: field 'engine.cpus'")?;

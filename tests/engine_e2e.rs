@@ -110,20 +110,17 @@ fn a_results_only_recording_changes_nothing_but_run_mcap() {
     }
     assert_eq!(with["/forward/fix"], without["/forward/fix"]);
     // Both say which run they record: its run.toml, as read.
-    let buf = std::fs::read(lean.join("run.mcap")).unwrap();
-    let summary = mcap::Summary::read(&buf).unwrap().unwrap();
-    let index = summary
-        .metadata_indexes
-        .iter()
-        .find(|m| m.name == "pignav.run")
-        .expect("run metadata");
-    let meta = mcap::read::metadata(&buf, index).unwrap();
+    let meta = run_metadata(&lean.join("run.mcap"));
     assert_eq!(
-        meta.metadata["run.toml"],
+        meta["run.toml"],
         std::fs::read_to_string(run.join("run.toml")).unwrap()
     );
-    assert_eq!(meta.metadata["smoother"], "full");
-    assert_eq!(meta.metadata["junction_holds"], "true");
+    assert_eq!(meta["smoother"], "full");
+    assert_eq!(meta["junction_holds"], "true");
+    assert!(
+        !meta.contains_key("launcher_period_cut"),
+        "run.toml's static period stands"
+    );
 }
 
 /// Messages per topic of a finished MCAP file (its summary's statistics).

@@ -461,21 +461,7 @@ fn an_imu_dropout_over_a_factory_bend_is_found_at_the_next_agm() {
         counter(&counters(&out), "filter", "position_updates_reanchored"),
         1
     );
-    let score = std::process::Command::new(PIGNAV)
-        .args(["--quiet", "score", "--out"])
-        .arg(&out)
-        .arg("--truth")
-        .arg(&run)
-        .output()
-        .unwrap();
-    assert!(
-        score.status.success(),
-        "{}",
-        String::from_utf8_lossy(&score.stderr)
-    );
-    let json: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("score.json")).unwrap()).unwrap();
-    let horizontal = |sol: &str, stat: &str| json[sol]["horizontal"][stat].as_f64().unwrap();
+    let horizontal = |sol: &str, stat: &str| scored_horizontal(&out, &run, sol, stat);
     // In real time the stretch up to that AGM is 90° off (the turned 98 m: up to 140 m);
     // smoothed it is turned back, within metres (2.1 m rms when written; unrecovered,
     // everything after the bend was off by the 90°).
@@ -488,5 +474,73 @@ fn an_imu_dropout_over_a_factory_bend_is_found_at_the_next_agm() {
         horizontal("smoothed", "rms") < 5.0,
         "{}",
         horizontal("smoothed", "rms")
+    );
+}
+
+/// `pignav score`'s horizontal `stat` of solution `sol` (score.json).
+fn scored_horizontal(out: &Path, truth: &Path, sol: &str, stat: &str) -> f64 {
+    let score = std::process::Command::new(PIGNAV)
+        .args(["--quiet", "score", "--out"])
+        .arg(out)
+        .arg("--truth")
+        .arg(truth)
+        .output()
+        .unwrap();
+    assert!(
+        score.status.success(),
+        "{}",
+        String::from_utf8_lossy(&score.stderr)
+    );
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("score.json")).unwrap()).unwrap();
+    json[sol]["horizontal"][stat].as_f64().unwrap()
+}
+
+#[test]
+fn a_run_toml_that_overstates_the_launcher_time_is_cut_where_the_wheels_turn() {
+    // The recorder says 45 s in the launcher; the PIG left after 30. Levelling over the
+    // moving PIG and zero-velocity updates at 1 m/s made the filter diverge 30 s later
+    // (a 2.4 km/s velocity correction). The odometer shows the launch: the static period
+    // ends at the last reading at rest before the wheels turned 0.02 m.
+    let _g = serial();
+    let dir = tempfile::tempdir().unwrap();
+    let run = simulate(dir.path(), "e2e_scenario.toml", 7);
+    let overstated = dir.path().join("overstated");
+    copy_dir(&run, &overstated);
+    let toml = std::fs::read_to_string(overstated.join("run.toml")).unwrap();
+    assert!(toml.contains("static_s = 30.0"), "{toml}");
+    std::fs::write(
+        overstated.join("run.toml"),
+        toml.replacen("static_s = 30.0", "static_s = 45.0", 1),
+    )
+    .unwrap();
+    let honest_out = dir.path().join("honest");
+    run_ok(&run, &honest_out, "threads", &["--quiet"], LIMIT);
+    let threads = dir.path().join("threads");
+    let processes = dir.path().join("processes");
+    let r = run_ok(&overstated, &threads, "threads", &[], LIMIT);
+    run_ok(&overstated, &processes, "processes", &["--quiet"], LIMIT);
+    // Every stage process cuts the period alike.
+    assert_same_results(&threads, &processes, "overstated launcher, processes vs threads");
+    assert!(
+        r.stderr
+            .contains("within run.toml's [start] static_s = 45 s: the launcher period is cut to 31."),
+        "{}",
+        r.stderr
+    );
+    assert_eq!(counter(&counters(&threads), "filter", "launcher_period_cut"), 1);
+    let meta = run_metadata(&threads.join("run.mcap"));
+    assert!(meta["launcher_period_cut"].contains("cut to 31."), "{meta:?}");
+    assert_eq!(
+        counter(&counters(&honest_out), "filter", "launcher_period_cut"),
+        0
+    );
+    // What the wheels cannot show (the creep below 0.02 m, held at zero velocity) costs
+    // centimetres, not the run.
+    let honest = scored_horizontal(&honest_out, &run, "smoothed", "max");
+    let cut = scored_horizontal(&threads, &run, "smoothed", "max");
+    assert!(
+        cut <= honest + 0.05,
+        "smoothed max {cut} m against {honest} m with the true static_s"
     );
 }

@@ -32,6 +32,8 @@ pub struct FilterStage {
     samples: Vec<(NavState, ImuIncrement)>,
     /// AGMs and the receiver fix the run never reached (counted at the end).
     references_unapplied: u64,
+    /// run.toml's static period was cut to where the wheels turned (0 or 1).
+    launcher_period_cut: u64,
 }
 
 /// Launch and arrival times the filter needs from the run folder.
@@ -76,6 +78,7 @@ impl FilterStage {
             bytes: Vec::new(),
             samples: Vec::new(),
             references_unapplied: 0,
+            launcher_period_cut: u64::from(ctx.early_launch.is_some()),
         })
     }
 
@@ -250,6 +253,7 @@ impl StageLogic for FilterStage {
             ("lockout_recoveries".into(), s.lockout_recoveries),
             ("slip_exclusions".into(), s.slip_exclusions.iter().sum()),
             ("references_unapplied".into(), self.references_unapplied),
+            ("launcher_period_cut".into(), self.launcher_period_cut),
             ("imu_gaps_inflated".into(), s.imu_gaps),
             (
                 "wheel_offset_intervals_refused".into(),

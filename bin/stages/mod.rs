@@ -31,6 +31,9 @@ pub struct StageContext {
     pub delay_epochs: u64,
     /// Live ingest: sensor frames from this UDP address instead of the run folder's files.
     pub udp: Option<std::net::SocketAddr>,
+    /// The odometer showed the PIG leaving the launcher within run.toml's static period;
+    /// `run.config.start.static_s` is already cut to it.
+    pub early_launch: Option<pignav_core::runfolder::EarlyLaunch>,
 }
 
 impl StageContext {

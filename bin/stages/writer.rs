@@ -39,7 +39,7 @@ fn run_metadata(ctx: &StageContext) -> Result<std::collections::BTreeMap<String,
     let run_toml = ctx.run.path(names::RUN_TOML);
     let text =
         std::fs::read_to_string(&run_toml).with_context(|| format!("{}: cannot read", run_toml.display()))?;
-    Ok([
+    let mut entries: std::collections::BTreeMap<String, String> = [
         ("run.toml".to_string(), text),
         (
             "pignav_version".to_string(),
@@ -48,7 +48,12 @@ fn run_metadata(ctx: &StageContext) -> Result<std::collections::BTreeMap<String,
         ("smoother".to_string(), ctx.smoother.as_str().to_string()),
         ("junction_holds".to_string(), ctx.junctions.to_string()),
     ]
-    .into())
+    .into();
+    // The run.toml above is the recorder's; this says which static period was used.
+    if let Some(e) = &ctx.early_launch {
+        entries.insert("launcher_period_cut".to_string(), e.to_string());
+    }
+    Ok(entries)
 }
 
 pub struct WriterStage {

@@ -362,3 +362,15 @@ pub fn wait_gone(pids: &[u32], limit: Duration) -> Vec<u32> {
         std::thread::sleep(Duration::from_millis(10));
     }
 }
+
+/// The `pignav.run` metadata record of a run.mcap.
+pub fn run_metadata(mcap_path: &Path) -> BTreeMap<String, String> {
+    let buf = std::fs::read(mcap_path).unwrap();
+    let summary = mcap::Summary::read(&buf).unwrap().unwrap();
+    let index = summary
+        .metadata_indexes
+        .iter()
+        .find(|m| m.name == "pignav.run")
+        .expect("run metadata");
+    mcap::read::metadata(&buf, index).unwrap().metadata
+}

@@ -6,6 +6,7 @@
 
 mod config;
 mod csvio;
+mod launcher;
 mod records;
 mod sensors;
 
@@ -13,6 +14,7 @@ pub use config::{
     AgmSpec, EndConfig, ImuSpec, OdometerSpec, PipeSpec, RunConfig, StartConfig, FORMATS_EXAMPLE,
 };
 pub use csvio::{partial_path, read_all, write_csv, CsvRecord, CsvRowReader, CsvWriter, Row};
+pub use launcher::{EarlyLaunch, LAUNCH_MIN_TRAVEL_M};
 pub use records::{
     AgmRecord, FeatureOut, FeatureRecord, FeatureTruth, JunctionRow, JunctionTruth, Landmark, TallyRow,
     TrajectoryRow, TruthRow,

@@ -1,0 +1,226 @@
+//! run.toml's `[start] static_s` checked against the odometer.
+//!
+//! The static period is where the mechanization levels and the filter holds the velocity
+//! at zero; a recorder's figure can be rounded up or plain wrong. Levelling over a moving
+//! PIG and zero-velocity updates at 1 m/s made the filter diverge (a 2 s launcher declared
+//! as 10 s: a 1.7 km/s velocity correction 20 s later), so the wheels have the last word:
+//! [`RunFolder::early_launch`] finds when they turned within the declared period.
+
+use super::{names, RunFolder, MAX_WHEELS};
+use crate::InputError;
+
+/// Least median wheel travel (m) that shows the PIG moving, whatever run.toml's odometer
+/// noise: below a wheel's resolution a reading says nothing.
+pub const LAUNCH_MIN_TRAVEL_M: f64 = 0.02;
+
+/// The PIG left the launcher before run.toml's static period ended.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EarlyLaunch {
+    /// run.toml's `[start] static_s`.
+    pub declared_static_s: f64,
+    /// From the first IMU sample to the last odometer reading at rest (travel within half
+    /// the threshold) before the wheels turned: the static period to use.
+    pub static_s: f64,
+    /// Odometer time when the median wheel had turned more than [`EarlyLaunch::threshold_m`].
+    pub moving_t: f64,
+    /// The median wheel's travel then (m).
+    pub travel_m: f64,
+    /// `odometer.csv` line of that reading.
+    pub moving_line: u64,
+    pub threshold_m: f64,
+}
+
+impl std::fmt::Display for EarlyLaunch {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "the wheels turned {:.3} m by t={} ({}:{}; {:.3} m shows motion), within run.toml's \
+             [start] static_s = {} s: the launcher period is cut to {:.3} s",
+            self.travel_m,
+            self.moving_t,
+            names::ODOMETER,
+            self.moving_line,
+            self.threshold_m,
+            self.declared_static_s,
+            self.static_s
+        )
+    }
+}
+
+impl EarlyLaunch {
+    /// Wheel travel (m) that shows the PIG moving: five standard deviations of the
+    /// difference of two readings (`noise_std_m` each, run.toml [odometer] noise_std), and
+    /// at least [`LAUNCH_MIN_TRAVEL_M`].
+    pub fn threshold_m(noise_std_m: f64) -> f64 {
+        (5.0 * std::f64::consts::SQRT_2 * noise_std_m).max(LAUNCH_MIN_TRAVEL_M)
+    }
+}
+
+impl RunFolder {
+    /// When the odometer shows the PIG moving before `[start] static_s` has passed since
+    /// the first IMU sample. `Ok(None)` when the wheels stand still all along. A file or a
+    /// row that does not read ends the check (the ingest reports it, or recovers, when it
+    /// gets there); so does the end of the period. Error: the wheels turn before any
+    /// reading at rest follows the first IMU sample, so there is nothing to level on.
+    pub fn early_launch(&self) -> Result<Option<EarlyLaunch>, InputError> {
+        // What does not read is the ingest's to report (or to recover from) when it gets there.
+        let Some(Ok(first_imu)) = self.imu().ok().and_then(|mut imu| imu.next()) else {
+            return Ok(None);
+        };
+        let t_first = first_imu.t;
+        let declared = self.config.start.static_s;
+        let threshold_m = EarlyLaunch::threshold_m(self.config.odometer.noise_std);
+        let Ok(mut odometer) = self.odometer() else {
+            return Ok(None);
+        };
+        let mut first: Option<([f64; MAX_WHEELS], usize)> = None;
+        let mut last_still_t: Option<f64> = None;
+        while let Some(Ok(rec)) = odometer.next() {
+            if rec.t > t_first + declared {
+                break;
+            }
+            let d = rec.distances();
+            if d.iter().any(|x| !x.is_finite()) {
+                continue;
+            }
+            let (f, n) = *first.get_or_insert_with(|| {
+                let mut f = [0.0; MAX_WHEELS];
+                f[..d.len()].copy_from_slice(d);
+                (f, d.len())
+            });
+            let travel = median_travel(d, &f[..n]).abs();
+            if travel <= 0.5 * threshold_m {
+                last_still_t = Some(rec.t);
+            }
+            if travel > threshold_m {
+                let (path, line) = odometer.path_and_line();
+                let static_s = last_still_t.map_or(0.0, |t| t - t_first);
+                if static_s <= 0.0 {
+                    return Err(InputError::new(
+                        path,
+                        Some(line),
+                        Some("d1"),
+                        format!(
+                            "the wheels turned {travel:.3} m by t={} ({threshold_m:.3} m shows motion) with no \
+                             reading at rest after the first IMU sample (t={t_first}): run.toml's [start] \
+                             static_s = {declared} s of launcher alignment did not happen",
+                            rec.t
+                        ),
+                    ));
+                }
+                return Ok(Some(EarlyLaunch {
+                    declared_static_s: declared,
+                    static_s,
+                    moving_t: rec.t,
+                    travel_m: travel,
+                    moving_line: line,
+                    threshold_m,
+                }));
+            }
+        }
+        Ok(None)
+    }
+}
+
+/// Median over the wheels of the travel since `first` (signed: a PIG can be pushed back).
+fn median_travel(d: &[f64], first: &[f64]) -> f64 {
+    let n = d.len().min(first.len());
+    let mut travel = [0.0; MAX_WHEELS];
+    for i in 0..n {
+        travel[i] = d[i] - first[i];
+    }
+    let t = &mut travel[..n];
+    t.sort_by(f64::total_cmp);
+    match n {
+        0 => 0.0,
+        _ if n % 2 == 1 => t[n / 2],
+        _ => 0.5 * (t[n / 2 - 1] + t[n / 2]),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::path::Path;
+
+    /// A run folder with the FORMATS.md run.toml (static_s 60 s, odometer noise 0.02 m:
+    /// threshold 0.141 m), 1 s of IMU rows at rest and `odometer` as odometer.csv.
+    fn folder(dir: &Path, odometer: &str) -> RunFolder {
+        std::fs::write(dir.join(names::RUN_TOML), super::super::FORMATS_EXAMPLE).unwrap();
+        std::fs::write(
+            dir.join(names::IMU),
+            "t,gx,gy,gz,ax,ay,az\n0,0,0,0,0,0,-9.8\n1,0,0,0,0,0,-9.8\n",
+        )
+        .unwrap();
+        std::fs::write(dir.join(names::ODOMETER), odometer).unwrap();
+        RunFolder::open(dir).unwrap()
+    }
+
+    /// 100 Hz rows over [0, 80 s]; wheel i reads `d(i, t)`.
+    fn odometer(wheels: usize, d: impl Fn(usize, f64) -> f64) -> String {
+        let header: Vec<String> = (1..=wheels).map(|i| format!("d{i}")).collect();
+        let mut s = format!("t,{}\n", header.join(","));
+        for k in 0..=8000 {
+            let t = k as f64 / 100.0;
+            let row: Vec<String> = (0..wheels).map(|i| d(i, t).to_string()).collect();
+            s += &format!("{t},{}\n", row.join(","));
+        }
+        s
+    }
+
+    fn rolling_from(t0: f64) -> impl Fn(usize, f64) -> f64 {
+        move |_, t| ((t * 100.0).round() / 100.0 - t0).max(0.0)
+    }
+
+    #[test]
+    fn wheels_at_rest_for_the_whole_period_change_nothing() {
+        let tmp = tempfile::tempdir().unwrap();
+        let run = folder(tmp.path(), &odometer(2, rolling_from(60.0)));
+        assert_eq!(run.early_launch().unwrap(), None);
+    }
+
+    #[test]
+    fn the_period_ends_at_the_last_reading_at_rest_before_the_wheels_turned() {
+        let tmp = tempfile::tempdir().unwrap();
+        // 1 m/s from t = 20 s: 0.15 m at 20.15 s is the first reading past 0.141 m; 0.07 m
+        // at 20.07 s the last within half of it.
+        let run = folder(tmp.path(), &odometer(2, rolling_from(20.0)));
+        let e = run.early_launch().unwrap().expect("an early launch");
+        assert_eq!(e.declared_static_s, 60.0);
+        assert!((e.static_s - 20.07).abs() < 1e-9, "{}", e.static_s);
+        assert!((e.moving_t - 20.15).abs() < 1e-9, "{}", e.moving_t);
+        assert!((e.travel_m - 0.15).abs() < 1e-9, "{}", e.travel_m);
+        assert_eq!(e.moving_line, 2 + 2015, "header, then t = 0 on line 2");
+        assert!((e.threshold_m - 0.1414).abs() < 1e-4);
+    }
+
+    #[test]
+    fn one_wheel_spinning_in_the_launcher_is_no_launch() {
+        let tmp = tempfile::tempdir().unwrap();
+        let run = folder(tmp.path(), &odometer(3, |i, t| if i == 0 { t } else { 0.0 }));
+        assert_eq!(run.early_launch().unwrap(), None);
+    }
+
+    #[test]
+    fn wheels_turning_from_the_first_reading_leave_nothing_to_level_on() {
+        let tmp = tempfile::tempdir().unwrap();
+        let run = folder(tmp.path(), "t,d1\n0,0\n0.01,0.5\n");
+        let e = run.early_launch().unwrap_err().to_string();
+        let p = tmp.path().join(names::ODOMETER);
+        assert_eq!(
+            e,
+            format!(
+                "{}:3: field 'd1': the wheels turned 0.500 m by t=0.01 (0.141 m shows motion) with no \
+                 reading at rest after the first IMU sample (t=0): run.toml's [start] static_s = 60 s \
+                 of launcher alignment did not happen",
+                p.display()
+            )
+        );
+    }
+
+    #[test]
+    fn the_threshold_is_five_sigma_of_a_reading_difference_with_a_floor() {
+        assert!((EarlyLaunch::threshold_m(0.02) - 0.141_42).abs() < 1e-5);
+        assert_eq!(EarlyLaunch::threshold_m(0.001), LAUNCH_MIN_TRAVEL_M);
+    }
+}
