@@ -544,3 +544,34 @@ fn a_run_toml_that_overstates_the_launcher_time_is_cut_where_the_wheels_turn() {
         "smoothed max {cut} m against {honest} m with the true static_s"
     );
 }
+
+#[test]
+fn a_launcher_heading_off_by_ten_sigma_is_put_right_back_to_the_launcher() {
+    // The survey's launcher heading is 5° off against run.toml's heading_std of 0.5°. The
+    // first AGM, 20 m on, lies 1.7 m across the track: the gate refuses it until P is
+    // scaled up to explain it. Booked as noise of that epoch, the smoother left the
+    // stretch before it 1.7 m off; scaled as the whole run's covariance, the smoother
+    // turns the stretch back.
+    let dir = tempfile::tempdir().unwrap();
+    let run = simulate(dir.path(), "e2e_scenario.toml", 7);
+    let text = std::fs::read_to_string(run.join("run.toml")).unwrap();
+    let line = text
+        .lines()
+        .find(|l| l.starts_with("heading = "))
+        .expect("a heading line")
+        .to_string();
+    let heading: f64 = line["heading = ".len()..].parse().unwrap();
+    std::fs::write(
+        run.join("run.toml"),
+        text.replacen(&line, &format!("heading = {}", heading + 5.0), 1),
+    )
+    .unwrap();
+    let out = dir.path().join("out");
+    run_ok(&run, &out, "threads", &["--quiet"], LIMIT);
+    assert_eq!(counter(&counters(&out), "filter", "position_updates_inflated"), 1);
+    // 5° over the 20 m to the first AGM, in real time.
+    assert!(scored_horizontal(&out, &run, "trajectory", "max") > 1.2);
+    // Smoothed: 0.14 m when written (1.65 m before), against 0.04 m with the true heading.
+    let smoothed = scored_horizontal(&out, &run, "smoothed", "max");
+    assert!(smoothed < 0.3, "smoothed max {smoothed} m");
+}

@@ -293,6 +293,9 @@ pub struct Ekf {
     pub(crate) pending_gaps: Vec<GapPoint>,
     /// A turn found hidden in a gap at this epoch, for its record.
     pub(crate) hidden_turn: Option<HiddenTurn>,
+    /// How much this epoch's reference inflations scaled the covariance of the run before
+    /// it (1: none), for its record.
+    pub(crate) history_scale: f64,
 }
 
 /// Most gaps remembered between two position references.
@@ -614,6 +617,7 @@ impl Ekf {
             wheel_offsets: WheelOffsets::default(),
             pending_gaps: Vec::new(),
             hidden_turn: None,
+            history_scale: 1.0,
         })
     }
 
@@ -1465,10 +1469,16 @@ impl Ekf {
             }
         }
         let k = 10f64.powf(hi);
-        // The inflation is extra process noise (k − 1)P at this epoch: P_{k|k−1} carries it
-        // too, so the record keeps P_{k|k} ≤ P_{k|k−1} and the RTS gains stay consistent.
-        self.p_pred += self.p * (k - 1.0);
+        // The filter was too sure of the whole run, not surprised at this epoch (a launcher
+        // heading off by ten times run.toml's heading_std): P_{k|k−1} and P_{k|k} scale
+        // alike and the record says by how much, so the smoother scales the epochs before
+        // it too. Its gains into them are then what they were, and it spreads the
+        // reference's correction over the stretch; booked as process noise at this epoch,
+        // the gain into it fell by k and the stretch before kept its error (23 m at a
+        // 5° heading error, against 1.3 m).
+        self.p_pred *= k;
         self.p *= k;
+        self.history_scale *= k;
         self.stats.position_inflated += 1;
         true
     }
@@ -1556,6 +1566,7 @@ impl Ekf {
             p_pred: self.p_pred,
             phi: self.phi_epoch,
             hidden_turn: self.hidden_turn.take(),
+            history_scale: std::mem::replace(&mut self.history_scale, 1.0),
         };
         self.phi_epoch = Matrix::identity();
         self.correction_sum = Vector::zeros();

@@ -97,13 +97,17 @@ pub struct EpochRecord {
     pub phi: Matrix,
     /// The turn a reference at this epoch found hidden in an earlier IMU gap.
     pub hidden_turn: Option<HiddenTurn>,
+    /// The factor a reference at this epoch scaled the covariance of every epoch before it
+    /// by (the filter found itself too sure of the run; 1 when not): P_{k|k−1} and P_{k|k}
+    /// include it, the smoother scales the records before it alike.
+    pub history_scale: f64,
 }
 
 /// Entries of a packed symmetric N×N matrix (upper triangle, column by column).
 const PACKED: usize = N * (N + 1) / 2;
 
 /// Number of f64 in the binary form of a record (covariances packed symmetric).
-pub const RECORD_F64S: usize = 2 + 16 + N + 2 * PACKED + N * N + HIDDEN_TURN_F64S;
+pub const RECORD_F64S: usize = 2 + 16 + N + 2 * PACKED + N * N + HIDDEN_TURN_F64S + 1;
 
 /// Words of [`HiddenTurn`] at the end of a record: 1 and its five numbers, or six zeros
 /// (no NaN: snapshots carry records through JSON, which has none).
@@ -168,6 +172,7 @@ impl EpochRecord {
         w.put_all(&t.map_or([0.0; HIDDEN_TURN_F64S], |t| {
             [1.0, t.t_gap_s, t.turn_rad, t.lat_rad, t.lon_rad, t.h_m]
         }));
+        w.put(self.history_scale);
     }
 
     /// Inverse of [`EpochRecord::encode`]; `None` on a wrong length.
@@ -199,6 +204,7 @@ impl EpochRecord {
             lon_rad: t[4],
             h_m: t[5],
         });
+        let history_scale = take(1)[0];
         Some(Self {
             t_s: w[0],
             distance_m: w[1],
@@ -215,6 +221,7 @@ impl EpochRecord {
             p_pred,
             phi,
             hidden_turn,
+            history_scale,
         })
     }
 

@@ -44,9 +44,16 @@ pub struct EkfSnapshot {
     pending_gaps: Vec<crate::ekf::GapPoint>,
     #[serde(default)]
     hidden_turn: Option<crate::record::HiddenTurn>,
+    /// Absent in older snapshots, taken at epoch ends: no inflation pending.
+    #[serde(default = "unit_scale")]
+    history_scale: f64,
     /// `config.imu_gap_periods`, which is no config key (set by the engine).
     #[serde(default = "default_gap_periods")]
     imu_gap_periods: f64,
+}
+
+fn unit_scale() -> f64 {
+    1.0
 }
 
 fn default_gap_periods() -> f64 {
@@ -84,6 +91,7 @@ impl Ekf {
             wheel_offsets: self.wheel_offsets.clone(),
             pending_gaps: self.pending_gaps.clone(),
             hidden_turn: self.hidden_turn,
+            history_scale: self.history_scale,
             imu_gap_periods: self.cfg.imu_gap_periods,
         }
     }
@@ -128,6 +136,7 @@ impl Ekf {
             wheel_offsets: s.wheel_offsets,
             pending_gaps: s.pending_gaps,
             hidden_turn: s.hidden_turn,
+            history_scale: s.history_scale,
             cfg: FilterConfig {
                 imu_gap_periods: s.imu_gap_periods,
                 ..s.config

@@ -254,9 +254,17 @@ fn a_refused_reference_is_applied_after_inflating_an_overconfident_covariance() 
         "{c:?}"
     );
     assert!(ekf.covariance()[(POS, POS)].sqrt() < 0.011);
-    // The smoother sees the inflation as process noise: P_{k|k−1} ≥ P_{k|k} still.
+    // P_{k|k−1} ≥ P_{k|k} still, and the record says by how much the run's covariance
+    // was scaled, for the smoother to scale the epochs before it alike.
     let ev = (ekf.p_pred - ekf.covariance()).symmetric_eigenvalues();
     assert!(ev.min() > -1e-12, "{ev}");
+    let k = ekf.history_scale;
+    assert!((100.0..200.0).contains(&k), "k = {k}");
+    let mut ekf = ekf;
+    let nav = moving_state();
+    let rec = ekf.close_epoch(&nav);
+    assert_eq!(rec.history_scale, k);
+    assert_eq!(ekf.history_scale, 1.0, "the next epoch starts unscaled");
     // Disabled (k ≤ 1): the same fix is refused and nothing moves.
     let (ekf, c) = overconfident_fix(1.0);
     let s = ekf.stats();
@@ -754,6 +762,7 @@ fn reference_encode(r: &EpochRecord) -> Vec<u8> {
     words.extend(r.hidden_turn.map_or([0.0; 6], |t| {
         [1.0, t.t_gap_s, t.turn_rad, t.lat_rad, t.lon_rad, t.h_m]
     }));
+    words.push(r.history_scale);
     words.iter().flat_map(|w| w.to_le_bytes()).collect()
 }
 
@@ -763,6 +772,7 @@ fn record_bytes_keep_the_original_layout() {
     rec.p_post = busy_covariance(7);
     rec.p_pred = busy_covariance(8);
     rec.correction = busy_covariance(9).column(2).into_owned();
+    rec.history_scale = 37.5;
     let mut bytes = vec![0xAB];
     rec.encode(&mut bytes);
     assert_eq!(bytes[0], 0xAB, "encode appends");

@@ -375,8 +375,9 @@ impl Smoother {
             let c = &self.gains[k];
             s.delta = smoothed_delta(c, &self.window[k + 1], &s.delta);
             if self.cfg.fixed_lag_covariance {
-                s.cov = smoothed_cov(c, &self.window[k], &self.window[k + 1], &s.cov);
+                s.cov = smoothed_cov(c, &self.window[k], &self.window[k + 1], &s);
             }
+            s.scale *= self.window[k + 1].history_scale;
             if k < due {
                 // Only the published epochs' σ is used: no copy per step of the window.
                 let cov = if self.cfg.fixed_lag_covariance {
@@ -384,7 +385,11 @@ impl Smoother {
                 } else {
                     self.window[k].p_post
                 };
-                published.push(Smoothed { delta: s.delta, cov });
+                published.push(Smoothed {
+                    delta: s.delta,
+                    cov,
+                    scale: s.scale,
+                });
             }
         }
         for s in published.iter().rev() {

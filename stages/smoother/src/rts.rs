@@ -8,6 +8,9 @@ use pignav_filter::EpochRecord;
 pub struct Smoothed {
     pub delta: Vector,
     pub cov: Matrix,
+    /// S_k, the product of the history scales of the records after k: the filter's
+    /// P_{k|k} times S_k is that covariance as the end of the stretch knows it.
+    pub scale: f64,
 }
 
 impl Smoothed {
@@ -17,6 +20,7 @@ impl Smoothed {
         Self {
             delta: Vector::zeros(),
             cov: rec.p_post,
+            scale: 1.0,
         }
     }
 }
@@ -24,16 +28,21 @@ impl Smoothed {
 /// One backward step from epoch k+1 to k:
 /// C = P_{k|k} Φᵀ P_{k+1|k}⁻¹, δ_k = C (δ_{k+1} + x̂_{k+1|k+1}),
 /// P_k = P_{k|k} + C (P_{k+1} − P_{k+1|k}) Cᵀ (Rauch, Tung & Striebel 1965; Simon 2006 §9.4.2,
-/// with the closed-loop shift of the crate docs).
+/// with the closed-loop shift of the crate docs). A record whose reference scaled the
+/// covariance of the run before it by s (`history_scale`) scales the P of every record
+/// before it alike: with S_k the product of the scales after k, P_{k|k} is S_k P_{k|k}
+/// and P_{k+1|k} is S_{k+1} P_{k+1|k}.
 pub fn rts_step(rec_k: &EpochRecord, rec_k1: &EpochRecord, next: &Smoothed) -> Smoothed {
     let c = rts_gain(rec_k, rec_k1);
     Smoothed {
         delta: smoothed_delta(&c, rec_k1, &next.delta),
-        cov: smoothed_cov(&c, rec_k, rec_k1, &next.cov),
+        cov: smoothed_cov(&c, rec_k, rec_k1, next),
+        scale: next.scale * rec_k1.history_scale,
     }
 }
 
-/// The smoother gain C_k = P_{k|k} Φᵀ P_{k+1|k}⁻¹ (depends on the two records only).
+/// The smoother gain C_k = P_{k|k} Φᵀ P_{k+1|k}⁻¹ (depends on the two records only: the
+/// common scale S_{k+1} cancels, leaving P_{k|k} times record k+1's own scale).
 /// Zero into a record that found a turn hidden in an IMU gap: that correction is not a
 /// linear error of the epochs before it, which the smoother turns back geometrically
 /// instead (`HiddenTurn`); through the gain the reference's residual update leaked 5° of
@@ -42,8 +51,8 @@ pub fn rts_gain(rec_k: &EpochRecord, rec_k1: &EpochRecord) -> Matrix {
     if rec_k1.hidden_turn.is_some() {
         return Matrix::zeros();
     }
-    let a = matmul(&rec_k1.phi, &rec_k.p_post); // Φ P_{k|k} = (P_{k|k} Φᵀ)ᵀ
-                                                // Cᵀ = P_{k+1|k}⁻¹ Φ P_{k|k}: solve rather than invert.
+    let a = matmul(&rec_k1.phi, &scaled(&rec_k.p_post, rec_k1.history_scale)); // Φ P_{k|k} = (P_{k|k} Φᵀ)ᵀ
+                                                                               // Cᵀ = P_{k+1|k}⁻¹ Φ P_{k|k}: solve rather than invert.
     solve_spd(&rec_k1.p_pred, &a).transpose()
 }
 
@@ -52,11 +61,23 @@ pub fn smoothed_delta(c: &Matrix, rec_k1: &EpochRecord, next_delta: &Vector) -> 
     c * (next_delta + rec_k1.correction)
 }
 
-/// P_k = P_{k|k} + C_k (P_{k+1} − P_{k+1|k}) C_kᵀ.
-pub fn smoothed_cov(c: &Matrix, rec_k: &EpochRecord, rec_k1: &EpochRecord, next_cov: &Matrix) -> Matrix {
-    let mut cov = rec_k.p_post + matmul(&matmul(c, &(next_cov - rec_k1.p_pred)), &c.transpose());
+/// P_k = S_k P_{k|k} + C_k (P_{k+1} − S_{k+1} P_{k+1|k}) C_kᵀ, S_k = S_{k+1} s_{k+1}.
+pub fn smoothed_cov(c: &Matrix, rec_k: &EpochRecord, rec_k1: &EpochRecord, next: &Smoothed) -> Matrix {
+    let s_k = next.scale * rec_k1.history_scale;
+    let innovation = next.cov - scaled(&rec_k1.p_pred, next.scale);
+    let mut cov = scaled(&rec_k.p_post, s_k) + matmul(&matmul(c, &innovation), &c.transpose());
     symmetrize(&mut cov);
     cov
+}
+
+/// `p` times a history scale (untouched at 1, the scale of every epoch without an inflation
+/// after it, so those give the bytes they gave before scales existed).
+fn scaled(p: &Matrix, scale: f64) -> Matrix {
+    if scale == 1.0 {
+        *p
+    } else {
+        p * scale
+    }
 }
 
 /// P⁻¹ B for a symmetric positive (semi)definite P: Cholesky, with an LU fallback for a

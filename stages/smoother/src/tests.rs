@@ -99,6 +99,7 @@ fn linear_run(epochs: usize, seed: u64) -> LinearRun {
             p_pred,
             phi: phi_prev,
             hidden_turn: None,
+            history_scale: 1.0,
         });
         run.nominal_post.push(nominal);
         run.hs.push(h);
@@ -158,6 +159,54 @@ fn rts_matches_batch_least_squares_on_a_closed_loop_linear_system() {
     // The smoother must differ from the filter where later data exists.
     assert!(smoothed[0].delta.norm() > 1e-3);
     assert_eq!(smoothed.last().unwrap().delta, Vector::zeros());
+}
+
+#[test]
+fn a_record_that_scaled_the_runs_covariance_scales_every_epoch_before_it_alike() {
+    // A filter that scales P by s at epoch K (a refused reference, `history_scale`) keeps
+    // every later P scaled. The smoother must treat the epochs before K as scaled too: the
+    // same corrections as the run whose every covariance is s times larger, and s times its
+    // covariances. Booked as noise at K, the correction would stop at K instead.
+    let a = linear_run(25, 11);
+    let (k_scaled, s) = (15, 400.0);
+    let mut b = a.records.clone();
+    for r in b.iter_mut().skip(k_scaled) {
+        r.p_post *= s;
+        r.p_pred *= s;
+    }
+    b[k_scaled].history_scale = s;
+    let (sa, sb) = (smooth_in_memory(&a.records), smooth_in_memory(&b));
+    let scale = |m: &Matrix| m.amax();
+    for (k, (x, y)) in sa.iter().zip(&sb).enumerate() {
+        let d = (x.delta - y.delta).amax();
+        assert!(
+            d <= 1e-9 * x.delta.amax().max(1e-3),
+            "epoch {k}: deltas differ by {d:e}"
+        );
+        let c = (x.cov * s - y.cov).amax();
+        assert!(
+            c <= 1e-9 * s * scale(&x.cov),
+            "epoch {k}: covariance off by {c:e}"
+        );
+        let want = if k < k_scaled { s } else { 1.0 };
+        assert_eq!(y.scale, want, "epoch {k}");
+    }
+    // Before K the correction is there: the unscaled smoother of B would cut it by s.
+    assert!(sb[k_scaled - 3].delta.amax() > 1e-3);
+    // The fixed-lag pass (its own loop over cached gains) scales alike: a row whose
+    // window holds K is the full smoother of that window, σ included.
+    let mut sm = Smoother::new(SmootherConfig {
+        mode: SmootherMode::FixedLag,
+        lag_s: 5.0,
+        publish_block_s: 0.0,
+        fixed_lag_covariance: true,
+        ..Default::default()
+    })
+    .unwrap();
+    let lag_rows = collect(&mut sm, &b, None);
+    for k in [k_scaled - 5, k_scaled - 1] {
+        assert_eq!(lag_rows[k], reference_rows(&b[k..=k + 5])[0], "epoch {k}");
+    }
 }
 
 fn collect(sm: &mut Smoother, recs: &[EpochRecord], mark_every: Option<usize>) -> Vec<TrajectoryRow> {
@@ -476,7 +525,7 @@ fn the_clone_hold_lets_the_smoother_fix_a_segment_heading_the_chapter_hold_freez
     use pignav_filter::JunctionModel;
     // One straight segment from the launcher, surveyed heading 0.5° off, receiver fix at
     // the end. The clone keeps the segment's heading uncertain, so the fix corrects it
-    // backward; the chapter's hold treats the start heading as exact and nothing moves.
+    // backward; the chapter's hold treats the start heading as exact and little moves.
     let spec = StraightRun {
         surveyed_heading_error_deg: 0.5,
         ..Default::default()
@@ -512,7 +561,10 @@ fn the_clone_hold_lets_the_smoother_fix_a_segment_heading_the_chapter_hold_freez
     // 0.5° over ~31 m ≈ 0.27 m forward for both.
     assert!(clone_fwd > 0.2 && chapter_fwd > 0.2);
     assert!(clone_sm < 0.05, "{clone_sm}");
-    assert!(chapter_sm > 0.9 * chapter_fwd, "{chapter_sm}");
+    // The chapter's P has the heading exact: only the receiver fix its gate refused, applied
+    // after scaling the run's covariance, moves the segment, by a fifth (0.27 → 0.22 m).
+    assert!(chapter_sm > 0.5 * chapter_fwd, "{chapter_sm}");
+    assert!(chapter_sm > 20.0 * clone_sm, "{chapter_sm} against {clone_sm}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
