@@ -75,8 +75,10 @@ impl RunFolder {
         };
         let mut first: Option<([f64; MAX_WHEELS], usize)> = None;
         let mut last_still_t: Option<f64> = None;
+        // The reading where the travel rose past the threshold and has stayed there since.
+        let mut candidate: Option<Candidate> = None;
         while let Some(Ok(rec)) = odometer.next() {
-            if rec.t > t_first + declared {
+            if rec.t > t_first + declared && candidate.is_none() {
                 break;
             }
             let d = rec.distances();
@@ -89,36 +91,76 @@ impl RunFolder {
                 (f, d.len())
             });
             let travel = median_travel(d, &f[..n]).abs();
-            if travel <= 0.5 * threshold_m {
-                last_still_t = Some(rec.t);
-            }
-            if travel > threshold_m {
-                let (path, line) = odometer.path_and_line();
-                let static_s = last_still_t.map_or(0.0, |t| t - t_first);
-                if static_s <= 0.0 {
-                    return Err(InputError::new(
-                        path,
-                        Some(line),
-                        Some("d1"),
-                        format!(
-                            "the wheels turned {travel:.3} m by t={} ({threshold_m:.3} m shows motion) with no \
-                             reading at rest after the first IMU sample (t={t_first}): run.toml's [start] \
-                             static_s = {declared} s of launcher alignment did not happen",
-                            rec.t
-                        ),
-                    ));
+            if travel <= threshold_m {
+                candidate = None;
+                if travel <= 0.5 * threshold_m {
+                    last_still_t = Some(rec.t);
                 }
-                return Ok(Some(EarlyLaunch {
-                    declared_static_s: declared,
-                    static_s,
-                    moving_t: rec.t,
-                    travel_m: travel,
-                    moving_line: line,
-                    threshold_m,
-                }));
+                continue;
             }
+            let c = candidate.get_or_insert_with(|| Candidate {
+                t: rec.t,
+                line: odometer.path_and_line().1,
+                travel_m: travel,
+                readings: 0,
+                last_still_t,
+            });
+            c.readings += 1;
+            if !c.confirmed_by(rec.t, travel, threshold_m) {
+                continue;
+            }
+            let static_s = c.last_still_t.map_or(0.0, |t| t - t_first);
+            if static_s <= 0.0 {
+                return Err(InputError::new(
+                    odometer.path_and_line().0,
+                    Some(c.line),
+                    Some("d1"),
+                    format!(
+                        "the wheels turned {:.3} m by t={} ({threshold_m:.3} m shows motion) with no \
+                         reading at rest after the first IMU sample (t={t_first}): run.toml's [start] \
+                         static_s = {declared} s of launcher alignment did not happen",
+                        c.travel_m, c.t
+                    ),
+                ));
+            }
+            return Ok(Some(EarlyLaunch {
+                declared_static_s: declared,
+                static_s,
+                moving_t: c.t,
+                travel_m: c.travel_m,
+                moving_line: c.line,
+                threshold_m,
+            }));
         }
         Ok(None)
+    }
+}
+
+/// Readings past the threshold that confirm a launch: at least this many, over at least
+/// [`LAUNCH_CONFIRM_S`], the travel grown by the threshold once more. Noise does not stay
+/// past a threshold that long, nor grow (a run.toml that understates the odometer noise
+/// five times put 16 % of the readings past it, and a launch 0.14 s into a 30 s launcher);
+/// a PIG that moves does both.
+const LAUNCH_CONFIRM_READINGS: u32 = 5;
+/// See [`LAUNCH_CONFIRM_READINGS`].
+pub const LAUNCH_CONFIRM_S: f64 = 1.0;
+
+/// A reading past the threshold, and what followed it.
+#[derive(Debug, Clone, Copy)]
+struct Candidate {
+    t: f64,
+    line: u64,
+    travel_m: f64,
+    readings: u32,
+    /// The last reading at rest before it.
+    last_still_t: Option<f64>,
+}
+
+impl Candidate {
+    fn confirmed_by(&self, t: f64, travel_m: f64, threshold_m: f64) -> bool {
+        self.readings >= LAUNCH_CONFIRM_READINGS
+            && t - self.t >= LAUNCH_CONFIRM_S
+            && travel_m - self.travel_m >= threshold_m
     }
 }
 
@@ -195,6 +237,34 @@ mod tests {
     }
 
     #[test]
+    fn noise_past_the_threshold_or_a_settling_pig_is_no_launch() {
+        let tmp = tempfile::tempdir().unwrap();
+        // Readings that jump ±0.2 m (a run.toml that understates the noise), and a PIG that
+        // settles 0.5 m forward and stays: neither grows for a second.
+        let run = folder(
+            tmp.path(),
+            &odometer(2, |_, t| {
+                if ((t * 100.0) as u64).is_multiple_of(3) {
+                    0.2
+                } else {
+                    -0.2
+                }
+            }),
+        );
+        assert_eq!(run.early_launch().unwrap(), None);
+        let run = folder(tmp.path(), &odometer(2, |_, t| if t > 5.0 { 0.5 } else { 0.0 }));
+        assert_eq!(run.early_launch().unwrap(), None);
+    }
+
+    #[test]
+    fn a_launch_near_the_end_of_the_period_is_confirmed_past_it() {
+        let tmp = tempfile::tempdir().unwrap();
+        let run = folder(tmp.path(), &odometer(2, rolling_from(59.5)));
+        let e = run.early_launch().unwrap().expect("an early launch");
+        assert!((e.static_s - 59.57).abs() < 1e-9, "{}", e.static_s);
+    }
+
+    #[test]
     fn one_wheel_spinning_in_the_launcher_is_no_launch() {
         let tmp = tempfile::tempdir().unwrap();
         let run = folder(tmp.path(), &odometer(3, |i, t| if i == 0 { t } else { 0.0 }));
@@ -204,13 +274,14 @@ mod tests {
     #[test]
     fn wheels_turning_from_the_first_reading_leave_nothing_to_level_on() {
         let tmp = tempfile::tempdir().unwrap();
-        let run = folder(tmp.path(), "t,d1\n0,0\n0.01,0.5\n");
+        // 10 m/s from the first reading on: 0.1 m at the second, past half the threshold.
+        let run = folder(tmp.path(), &odometer(1, |_, t| 10.0 * t));
         let e = run.early_launch().unwrap_err().to_string();
         let p = tmp.path().join(names::ODOMETER);
         assert_eq!(
             e,
             format!(
-                "{}:3: field 'd1': the wheels turned 0.500 m by t=0.01 (0.141 m shows motion) with no \
+                "{}:4: field 'd1': the wheels turned 0.200 m by t=0.02 (0.141 m shows motion) with no \
                  reading at rest after the first IMU sample (t=0): run.toml's [start] static_s = 60 s \
                  of launcher alignment did not happen",
                 p.display()
