@@ -642,3 +642,52 @@ fn quiet_silences_the_stage_processes_too() {
     assert_eq!(r.stderr.trim(), "", "--quiet: only errors on stderr");
     assert_eq!(counter(&counters(&out), "ingest", "odometer_same_time_rows"), 1);
 }
+
+#[test]
+fn a_bad_scenario_and_a_bad_result_file_say_so_once() {
+    // The error chain is joined into one line: an error that wraps another must not repeat
+    // its text (it read "error: s.toml:3: …: s.toml:3: …").
+    let dir = tempfile::tempdir().unwrap();
+    let scenario = dir.path().join("s.toml");
+    std::fs::write(&scenario, "base = \"pipeline-short\"\n[rates]\nimu_hz = -400.0\n").unwrap();
+    let out = std::process::Command::new(PIGNAV)
+        .args(["simulate", "--scenario"])
+        .arg(&scenario)
+        .arg("--out")
+        .arg(dir.path().join("run"))
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    assert_eq!(
+        String::from_utf8_lossy(&out.stderr),
+        format!(
+            "error: {}:3: field 'rates.imu_hz': -400 is outside [1, 10000]\n",
+            scenario.display()
+        )
+    );
+    // A result folder whose trajectory.csv has a foreign header, scored against a truth.
+    let out_dir = dir.path().join("out");
+    std::fs::create_dir_all(&out_dir).unwrap();
+    std::fs::write(
+        out_dir.join("truth.csv"),
+        "t,lat,lon,h,vn,ve,vd,roll,pitch,heading\n0,45,-75,80,0,0,0,0,0,90\n1,45,-75,80,0,0,0,0,0,90\n",
+    )
+    .unwrap();
+    std::fs::write(out_dir.join("trajectory.csv"), "t,x\n1,2\n").unwrap();
+    let out = std::process::Command::new(PIGNAV)
+        .args(["score", "--out"])
+        .arg(&out_dir)
+        .arg("--truth")
+        .arg(&out_dir)
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    assert_eq!(
+        String::from_utf8_lossy(&out.stderr),
+        format!(
+            "error: {}:1: header is 't,x', expected \
+             't,distance,lat,lon,h,vn,ve,vd,roll,pitch,heading,std_n,std_e,std_d'\n",
+            out_dir.join("trajectory.csv").display()
+        )
+    );
+}

@@ -6,7 +6,7 @@ use std::path::PathBuf;
 #[derive(Debug, thiserror::Error)]
 pub enum ScoreError {
     /// A file of the contract is malformed (names file, line and field).
-    #[error("{0}")]
+    #[error(transparent)]
     Input(#[from] InputError),
     /// A file the score needs is absent.
     #[error("{}: required file is missing ({why})", file.display())]

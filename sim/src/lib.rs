@@ -87,7 +87,7 @@ use std::path::PathBuf;
 #[derive(Debug, thiserror::Error)]
 pub enum SimError {
     /// A bad scenario: file, line, key and message.
-    #[error("{0}")]
+    #[error(transparent)]
     Input(#[from] pignav_core::InputError),
     #[error("{}: {source}", path.display())]
     Io { path: PathBuf, source: std::io::Error },

@@ -260,7 +260,7 @@ impl StageReport {
 
 #[derive(Debug, thiserror::Error)]
 pub enum StageError {
-    #[error("{0}")]
+    #[error(transparent)]
     Transport(#[from] TransportError),
     #[error("stage '{stage}': {source:#}")]
     Logic { stage: String, source: anyhow::Error },

@@ -39,7 +39,7 @@ pub enum FilterError {
     Config(String),
     #[error(transparent)]
     Input(#[from] pignav_core::InputError),
-    #[error("{0}")]
+    #[error(transparent)]
     Io(#[from] std::io::Error),
     #[error("snapshot: {0}")]
     Snapshot(String),
