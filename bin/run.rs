@@ -9,6 +9,7 @@ use anyhow::{Context, Result};
 use pignav_core::runfolder::{names, RunFolder};
 use pignav_topology::latency::{table, write_summary};
 use pignav_topology::runner::{exit_code, run_stage_process, run_threads, RunOptions};
+use pignav_topology::stage::StageError;
 use pignav_topology::supervisor::{supervise, RunEnd, StageCommand, SupervisorConfig};
 use pignav_topology::Topology;
 use std::path::{Path, PathBuf};
@@ -315,10 +316,12 @@ pub fn stage(args: &StageArgs) -> i32 {
             ..RunOptions::default()
         };
         let r = run_stage_process(&topo, &args.name, &args.run_id, logic.as_mut(), &opts);
-        if let Err(e) = &r {
-            if !e.is_shutdown() {
-                eprintln!("error: stage {}: {e}", args.name);
-            }
+        match &r {
+            Err(e) if e.is_shutdown() => {}
+            // These name the stage themselves.
+            Err(e @ (StageError::Logic { .. } | StageError::Contract { .. })) => eprintln!("error: {e}"),
+            Err(e) => eprintln!("error: stage '{}': {e}", args.name),
+            Ok(_) => {}
         }
         Ok(exit_code(&r))
     };

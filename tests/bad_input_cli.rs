@@ -691,3 +691,27 @@ fn a_bad_scenario_and_a_bad_result_file_say_so_once() {
         )
     );
 }
+
+#[test]
+fn processes_mode_names_the_failing_stage_once_as_threads_mode_does() {
+    // The stage process printed "error: stage ingest: stage 'ingest': …".
+    let dir = tempfile::tempdir().unwrap();
+    let run = simulate(dir.path(), "bad_input_base.toml", 5);
+    set_field(&run, "imu.csv", 100, 2, "abc");
+    let out = dir.path().join("out");
+    let r = run_to_end(run_cmd(&run, &out, "processes", &[]), dir.path(), "run", LIMIT);
+    assert_eq!(r.status.code(), Some(1), "{}", r.stderr);
+    let first = r.stderr.lines().find(|l| l.starts_with("error:"));
+    assert_eq!(
+        first,
+        Some(
+            format!(
+                "error: stage 'ingest': {}:100: field 'gy': not a number: 'abc'",
+                run.join("imu.csv").display()
+            )
+            .as_str()
+        ),
+        "{}",
+        r.stderr
+    );
+}
