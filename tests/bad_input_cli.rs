@@ -650,16 +650,21 @@ fn a_bad_scenario_and_a_bad_result_file_say_so_once() {
     let dir = tempfile::tempdir().unwrap();
     let scenario = dir.path().join("s.toml");
     std::fs::write(&scenario, "base = \"pipeline-short\"\n[rates]\nimu_hz = -400.0\n").unwrap();
-    let out = std::process::Command::new(PIGNAV)
-        .args(["simulate", "--scenario"])
-        .arg(&scenario)
-        .arg("--out")
-        .arg(dir.path().join("run"))
-        .output()
-        .unwrap();
-    assert_eq!(out.status.code(), Some(1));
+    // Exit 1 and stderr of `pignav ARGS`.
+    let fails = |args: &[&std::ffi::OsStr]| {
+        let out = std::process::Command::new(PIGNAV).args(args).output().unwrap();
+        assert_eq!(out.status.code(), Some(1));
+        String::from_utf8_lossy(&out.stderr).into_owned()
+    };
+    let run = dir.path().join("run");
     assert_eq!(
-        String::from_utf8_lossy(&out.stderr),
+        fails(&[
+            "simulate".as_ref(),
+            "--scenario".as_ref(),
+            scenario.as_ref(),
+            "--out".as_ref(),
+            run.as_ref()
+        ]),
         format!(
             "error: {}:3: field 'rates.imu_hz': -400 is outside [1, 10000]\n",
             scenario.display()
@@ -674,16 +679,14 @@ fn a_bad_scenario_and_a_bad_result_file_say_so_once() {
     )
     .unwrap();
     std::fs::write(out_dir.join("trajectory.csv"), "t,x\n1,2\n").unwrap();
-    let out = std::process::Command::new(PIGNAV)
-        .args(["score", "--out"])
-        .arg(&out_dir)
-        .arg("--truth")
-        .arg(&out_dir)
-        .output()
-        .unwrap();
-    assert_eq!(out.status.code(), Some(1));
     assert_eq!(
-        String::from_utf8_lossy(&out.stderr),
+        fails(&[
+            "score".as_ref(),
+            "--out".as_ref(),
+            out_dir.as_ref(),
+            "--truth".as_ref(),
+            out_dir.as_ref()
+        ]),
         format!(
             "error: {}:1: header is 't,x', expected \
              't,distance,lat,lon,h,vn,ve,vd,roll,pitch,heading,std_n,std_e,std_d'\n",
