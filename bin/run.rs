@@ -328,7 +328,7 @@ pub fn stage(args: &StageArgs) -> i32 {
     match go() {
         Ok(code) => code,
         Err(e) => {
-            eprintln!("error: stage {}: {e:#}", args.name);
+            eprintln!("error: stage '{}': {e:#}", args.name);
             1
         }
     }

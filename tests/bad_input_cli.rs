@@ -717,4 +717,18 @@ fn processes_mode_names_the_failing_stage_once_as_threads_mode_does() {
         "{}",
         r.stderr
     );
+    // An error before the stage loop (the ingest reads agm.csv when it starts) says it
+    // alike ("error: stage ingest: …" before).
+    let mut agm = lines(&run, "agm.csv");
+    agm[1] = agm[1].replacen(',', ",x,", 1);
+    write(&run, "agm.csv", &agm);
+    let r = run_to_end(run_cmd(&run, &out, "processes", &[]), dir.path(), "run", LIMIT);
+    assert_eq!(r.status.code(), Some(1), "{}", r.stderr);
+    let first = r
+        .stderr
+        .lines()
+        .find(|l| l.starts_with("error:"))
+        .unwrap_or_default();
+    let want = format!("error: stage 'ingest': {}:2: ", run.join("agm.csv").display());
+    assert!(first.starts_with(&want), "{}", r.stderr);
 }
