@@ -99,10 +99,13 @@ fn min_feedback_delay(config: &PignavConfig) -> u64 {
 fn context(args: &PipelineArgs, topo: &Topology) -> Result<StageContext> {
     let mut run = RunFolder::open(&args.input)?;
     // Every stage process opens the folder and cuts the period alike. Live, the sensor
-    // stream is not there yet to check: run.toml is taken at its word.
+    // stream is not there yet to check: run.toml and the wheels are taken at their word.
     let early_launch = match args.udp {
         Some(_) => None,
-        None => run.early_launch()?,
+        None => {
+            run.check_odometer_direction()?;
+            run.early_launch()?
+        }
     };
     if let Some(e) = &early_launch {
         run.config.start.static_s = e.static_s;

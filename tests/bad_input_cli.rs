@@ -320,6 +320,34 @@ fn run_toml_negative_noise_spec() {
 }
 
 #[test]
+fn an_odometer_that_counts_backwards_is_an_error_naming_the_row() {
+    // Every wheel's sign reversed: the run used to end with a track 1.2 km off and only
+    // warnings (336 odometer updates refused).
+    let c = Case::new(|r| {
+        let mut l = lines(r, "odometer.csv");
+        for row in l.iter_mut().skip(1) {
+            let mut f: Vec<String> = row.split(',').map(str::to_string).collect();
+            for x in f.iter_mut().skip(1) {
+                *x = (-x.parse::<f64>().unwrap()).to_string();
+            }
+            *row = f.join(",");
+        }
+        write(r, "odometer.csv", &l);
+    });
+    assert_eq!(c.r.status.code(), Some(1), "{}", c.r.stderr);
+    let errors: Vec<&str> = c.r.stderr.lines().filter(|l| l.starts_with("error:")).collect();
+    assert_eq!(errors.len(), 1, "{}", c.r.stderr);
+    let want = format!("error: {}:", c.p("odometer.csv"));
+    assert!(
+        errors[0].starts_with(&want)
+            && errors[0]
+                .contains(": field 'd1': the wheels count backwards: -10.0 m since the first reading"),
+        "{}",
+        errors[0]
+    );
+}
+
+#[test]
 fn run_toml_absurd_static_time() {
     let mut line = 0;
     let c = Case::new(|r| line = edit_toml(r, "static_s = 8.0", "static_s = 1e9"));

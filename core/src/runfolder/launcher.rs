@@ -136,6 +136,53 @@ impl RunFolder {
     }
 }
 
+/// Median wheel travel (m) past which the odometer's direction is settled.
+pub const DIRECTION_CHECK_TRAVEL_M: f64 = 10.0;
+
+impl RunFolder {
+    /// Error when the wheels count backwards: the median wheel travel reaches
+    /// −[`DIRECTION_CHECK_TRAVEL_M`] before +[`DIRECTION_CHECK_TRAVEL_M`] (FORMATS.md's
+    /// distances grow as the PIG travels; a reversed encoder or sign made the filter
+    /// refuse 336 odometer updates and put the track 1.2 km off, warnings only). A PIG
+    /// pushed back by the flow for metres is not caught. Rows that do not read end the
+    /// check, as in [`RunFolder::early_launch`].
+    pub fn check_odometer_direction(&self) -> Result<(), InputError> {
+        let Ok(mut odometer) = self.odometer() else {
+            return Ok(());
+        };
+        let mut first: Option<([f64; MAX_WHEELS], usize)> = None;
+        while let Some(Ok(rec)) = odometer.next() {
+            let d = rec.distances();
+            if d.iter().any(|x| !x.is_finite()) {
+                continue;
+            }
+            let (f, n) = *first.get_or_insert_with(|| {
+                let mut f = [0.0; MAX_WHEELS];
+                f[..d.len()].copy_from_slice(d);
+                (f, d.len())
+            });
+            let travel = median_travel(d, &f[..n]);
+            if travel >= DIRECTION_CHECK_TRAVEL_M {
+                return Ok(());
+            }
+            if travel <= -DIRECTION_CHECK_TRAVEL_M {
+                let (path, line) = odometer.path_and_line();
+                return Err(InputError::new(
+                    path,
+                    Some(line),
+                    Some("d1"),
+                    format!(
+                        "the wheels count backwards: {travel:.1} m since the first reading (t={}): the \
+                         distances must grow as the PIG travels (a reversed encoder or sign?)",
+                        rec.t
+                    ),
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
 /// Readings past the threshold that confirm a launch: at least this many, over at least
 /// [`LAUNCH_CONFIRM_S`], the travel grown by the threshold once more. Noise does not stay
 /// past a threshold that long, nor grow (a run.toml that understates the odometer noise
@@ -287,6 +334,29 @@ mod tests {
                 p.display()
             )
         );
+    }
+
+    #[test]
+    fn wheels_counting_backwards_are_an_error_and_forwards_or_pushed_back_are_not() {
+        let tmp = tempfile::tempdir().unwrap();
+        let run = folder(tmp.path(), &odometer(2, |_, t| -(t - 60.0).max(0.0)));
+        let p = tmp.path().join(names::ODOMETER);
+        assert_eq!(
+            run.check_odometer_direction().unwrap_err().to_string(),
+            format!(
+                "{}:7002: field 'd1': the wheels count backwards: -10.0 m since the first reading \
+                 (t=70): the distances must grow as the PIG travels (a reversed encoder or sign?)",
+                p.display()
+            )
+        );
+        let run = folder(tmp.path(), &odometer(2, rolling_from(60.0)));
+        assert!(run.check_odometer_direction().is_ok());
+        // Pushed back 5 m by the flow, then on its way.
+        let run = folder(
+            tmp.path(),
+            &odometer(2, |_, t| if t < 40.0 { -t / 8.0 } else { t - 45.0 }),
+        );
+        assert!(run.check_odometer_direction().is_ok());
     }
 
     #[test]
