@@ -73,7 +73,7 @@ impl RunFolder {
         let Ok(mut odometer) = self.odometer() else {
             return Ok(None);
         };
-        let mut first: Option<([f64; MAX_WHEELS], usize)> = None;
+        let mut travel_since_first = TravelSinceFirst::default();
         let mut last_still_t: Option<f64> = None;
         // The reading where the travel rose past the threshold and has stayed there since.
         let mut candidate: Option<Candidate> = None;
@@ -81,16 +81,10 @@ impl RunFolder {
             if rec.t > t_first + declared && candidate.is_none() {
                 break;
             }
-            let d = rec.distances();
-            if d.iter().any(|x| !x.is_finite()) {
+            let Some(travel) = travel_since_first.of(rec.distances()) else {
                 continue;
-            }
-            let (f, n) = *first.get_or_insert_with(|| {
-                let mut f = [0.0; MAX_WHEELS];
-                f[..d.len()].copy_from_slice(d);
-                (f, d.len())
-            });
-            let travel = median_travel(d, &f[..n]).abs();
+            };
+            let travel = travel.abs();
             if travel <= threshold_m {
                 candidate = None;
                 if travel <= 0.5 * threshold_m {
@@ -150,18 +144,11 @@ impl RunFolder {
         let Ok(mut odometer) = self.odometer() else {
             return Ok(());
         };
-        let mut first: Option<([f64; MAX_WHEELS], usize)> = None;
+        let mut travel_since_first = TravelSinceFirst::default();
         while let Some(Ok(rec)) = odometer.next() {
-            let d = rec.distances();
-            if d.iter().any(|x| !x.is_finite()) {
+            let Some(travel) = travel_since_first.of(rec.distances()) else {
                 continue;
-            }
-            let (f, n) = *first.get_or_insert_with(|| {
-                let mut f = [0.0; MAX_WHEELS];
-                f[..d.len()].copy_from_slice(d);
-                (f, d.len())
-            });
-            let travel = median_travel(d, &f[..n]);
+            };
             if travel >= DIRECTION_CHECK_TRAVEL_M {
                 return Ok(());
             }
@@ -208,6 +195,29 @@ impl Candidate {
         self.readings >= LAUNCH_CONFIRM_READINGS
             && t - self.t >= LAUNCH_CONFIRM_S
             && travel_m - self.travel_m >= threshold_m
+    }
+}
+
+/// The median wheel's travel since the first finite reading (signed: a PIG can be pushed
+/// back).
+#[derive(Debug, Default)]
+struct TravelSinceFirst {
+    first: Option<([f64; MAX_WHEELS], usize)>,
+}
+
+impl TravelSinceFirst {
+    /// `None` for a reading with a non-finite wheel (skipped).
+    fn of(&mut self, d: &[f64]) -> Option<f64> {
+        if d.iter().any(|x| !x.is_finite()) {
+            return None;
+        }
+        let (f, n) = *self.first.get_or_insert_with(|| {
+            let n = d.len().min(MAX_WHEELS);
+            let mut f = [0.0; MAX_WHEELS];
+            f[..n].copy_from_slice(&d[..n]);
+            (f, n)
+        });
+        Some(median_travel(d, &f[..n]))
     }
 }
 
