@@ -114,7 +114,7 @@ fn edit_toml(run: &Path, from: &str, to: &str) -> usize {
 }
 
 /// Recovery counters of the stages (the loss counters are checked by the engine tests).
-const RECOVERIES: [(&str, &str); 13] = [
+const RECOVERIES: [(&str, &str); 14] = [
     ("ingest", "imu_gaps"),
     ("ingest", "imu_same_time_rows"),
     ("ingest", "odometer_same_time_rows"),
@@ -128,6 +128,7 @@ const RECOVERIES: [(&str, &str); 13] = [
     ("filter", "slip_exclusions"),
     ("filter", "wheel_offset_intervals_refused"),
     ("filter", "launcher_period_cut"),
+    ("filter", "hold_segments_bent"),
 ];
 
 fn assert_recoveries(c: &std::collections::BTreeMap<(String, String), u64>, want: &[(&str, &str, u64)]) {

@@ -575,3 +575,53 @@ fn a_launcher_heading_off_by_ten_sigma_is_put_right_back_to_the_launcher() {
     let smoothed = scored_horizontal(&out, &run, "smoothed", "max");
     assert!(smoothed < 0.3, "smoothed max {smoothed} m");
 }
+
+#[test]
+fn a_field_bend_too_slow_for_the_detector_is_not_held_straight() {
+    // At 0.2–0.4 m/s the 1.5° field bend turns under the detector's floor: held straight,
+    // the holds turned it into gyro bias and the smoothed track went 0.53 m off (0.024 m
+    // with no holds at all). The filter's bend guard sees the gyros turn the held axis past
+    // their noise, puts the attitude and bias back, and holds again once the pipe is
+    // straight. Its bound: the guard lets a held axis turn by its threshold (0.41° with
+    // run.toml's gyro and the hold's wobble) before it acts, over the ≤ 10 m the PIG
+    // covers before it does: 7 mrad × 10 m = 0.07 m.
+    let dir = tempfile::tempdir().unwrap();
+    let run = simulate(dir.path(), "e2e_slow_field_bend.toml", 4);
+    let bends: Vec<JunctionTruth> = read_all(&run.join("junctions_truth.csv")).unwrap();
+    let bend = bends
+        .iter()
+        .find(|b| b.kind == "bend")
+        .expect("the scenario has its field bend");
+    let rate = bend.heading_change.to_radians().abs() / (bend.t_end - bend.t_start);
+    assert!(
+        rate < 1e-3,
+        "the bend turns at {rate} rad/s, under the detector's floor"
+    );
+    let guarded = dir.path().join("guarded");
+    let unguarded = dir.path().join("unguarded");
+    let config = dir.path().join("unguarded.toml");
+    std::fs::write(&config, "[filter]\nbend_guard = false\n").unwrap();
+    let processes = dir.path().join("processes");
+    run_ok(&run, &guarded, "threads", &["--quiet"], LIMIT);
+    run_ok(&run, &processes, "processes", &["--quiet"], LIMIT);
+    assert_same_results(&guarded, &processes, "bend guard, processes vs threads");
+    let no_guard = ["--quiet", "--config", config.to_str().unwrap()];
+    run_ok(&run, &unguarded, "threads", &no_guard, LIMIT);
+    let detected: Vec<JunctionRow> = read_all(&guarded.join("junctions.csv")).unwrap();
+    assert!(
+        detected
+            .iter()
+            .all(|j| j.t_end < bend.t_start || j.t_start > bend.t_end),
+        "the detector found a junction in the bend: the run does not test the guard"
+    );
+    let c = counters(&guarded);
+    assert!(counter(&c, "filter", "hold_segments_bent") >= 1);
+    assert_eq!(counter(&counters(&unguarded), "filter", "hold_segments_bent"), 0);
+    let held = scored_horizontal(&unguarded, &run, "smoothed", "max");
+    let guard = scored_horizontal(&guarded, &run, "smoothed", "max");
+    assert!(
+        held > 0.3,
+        "unguarded smoothed max {held} m: the holds hold the bend"
+    );
+    assert!(guard < 0.1, "guarded smoothed max {guard} m");
+}

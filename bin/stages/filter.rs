@@ -250,6 +250,7 @@ impl StageLogic for FilterStage {
             ("zupt_updates_rejected".into(), s.zupt.rejected),
             ("zaru_updates_rejected".into(), s.zaru.rejected),
             ("hold_updates_rejected".into(), s.hold.rejected),
+            ("hold_segments_bent".into(), s.bend_guard_breaks),
             ("lockout_recoveries".into(), s.lockout_recoveries),
             ("slip_exclusions".into(), s.slip_exclusions.iter().sum()),
             ("references_unapplied".into(), self.references_unapplied),

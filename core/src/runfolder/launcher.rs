@@ -133,19 +133,29 @@ impl RunFolder {
 /// Median wheel travel (m) past which the odometer's direction is settled.
 pub const DIRECTION_CHECK_TRAVEL_M: f64 = 10.0;
 
+/// Odometer time (s after the first reading) the direction check reads at most: a PIG
+/// that has not gone 10 m either way in an hour (0.003 m/s) is at rest, and without the
+/// bound a run at rest was read to its end by every stage process at start-up.
+pub const DIRECTION_CHECK_HORIZON_S: f64 = 3600.0;
+
 impl RunFolder {
     /// Error when the wheels count backwards: the median wheel travel reaches
     /// −[`DIRECTION_CHECK_TRAVEL_M`] before +[`DIRECTION_CHECK_TRAVEL_M`] (FORMATS.md's
     /// distances grow as the PIG travels; a reversed encoder or sign made the filter
     /// refuse 336 odometer updates and put the track 1.2 km off, warnings only). A PIG
-    /// pushed back by the flow for metres is not caught. Rows that do not read end the
-    /// check, as in [`RunFolder::early_launch`].
+    /// pushed back by the flow for metres is not caught, nor is anything after
+    /// [`DIRECTION_CHECK_HORIZON_S`]. Rows that do not read end the check, as in
+    /// [`RunFolder::early_launch`].
     pub fn check_odometer_direction(&self) -> Result<(), InputError> {
         let Ok(mut odometer) = self.odometer() else {
             return Ok(());
         };
         let mut travel_since_first = TravelSinceFirst::default();
+        let mut t_first = None;
         while let Some(Ok(rec)) = odometer.next() {
+            if rec.t - *t_first.get_or_insert(rec.t) > DIRECTION_CHECK_HORIZON_S {
+                return Ok(());
+            }
             let Some(travel) = travel_since_first.of(rec.distances()) else {
                 continue;
             };
@@ -367,6 +377,19 @@ mod tests {
             &odometer(2, |_, t| if t < 40.0 { -t / 8.0 } else { t - 45.0 }),
         );
         assert!(run.check_odometer_direction().is_ok());
+        // At rest for more than the horizon, then backwards: the check stopped reading.
+        let rows = |horizon_s: f64| {
+            let mut s = String::from("t,d1\n");
+            for k in 0..=380 {
+                let t = k as f64 * 10.0;
+                s += &format!("{t},{}\n", -(t - horizon_s).max(0.0));
+            }
+            s
+        };
+        let run = folder(tmp.path(), &rows(DIRECTION_CHECK_HORIZON_S + 10.0));
+        assert!(run.check_odometer_direction().is_ok());
+        let run = folder(tmp.path(), &rows(DIRECTION_CHECK_HORIZON_S - 20.0));
+        assert!(run.check_odometer_direction().is_err());
     }
 
     #[test]

@@ -109,6 +109,23 @@ pub struct FilterConfig {
     pub hold_margin_s: f64,
     /// Initial 1σ (deg) parked on unused clone states.
     pub clone_park_std_deg: f64,
+    /// The bend guard ([`crate::bend_guard`]): a held segment whose axis the gyros turn
+    /// past what their noise allows ends, and the holds' corrections are undone.
+    pub bend_guard: bool,
+    /// Its false-alarm probability per epoch in a straight pipe (χ², 2 degrees of
+    /// freedom). 1e-7: at 10 epochs/s about one false alarm in 100 days of straight pipe
+    /// that matches run.toml's gyro specs.
+    pub bend_guard_false_alarm: f64,
+    /// ... and the least deflection it calls a bend (deg), whatever the specs say: a
+    /// joint's misalignment at a girth weld is a few tenths of a degree at most.
+    pub bend_guard_min_deg: f64,
+    /// Spacing of its window starts (s); it looks back [`crate::bend_guard::MARKS`] of
+    /// them (8 × 8 s: a 1.5° bend at 740 m radius, passed at 0.2 m/s, turns 0.4° in 64 s).
+    pub bend_guard_mark_s: f64,
+    /// After it ends a hold, the seconds of straight pipe (no window past its threshold)
+    /// before a new hold starts: inside a bend the guard only sees a turn past its
+    /// threshold, and a hold started there would hold the rest of the bend straight.
+    pub bend_guard_probation_s: f64,
     // --- IMU gaps ---
     /// A step longer than this many nominal IMU intervals is a gap the mechanization
     /// coasted across. Not a `[filter]` key: the engine copies `[mechanization]
@@ -170,6 +187,11 @@ impl Default for FilterConfig {
             hold_std_deg: 0.05,
             hold_margin_s: 0.3,
             clone_park_std_deg: 10.0,
+            bend_guard: true,
+            bend_guard_false_alarm: 1e-7,
+            bend_guard_min_deg: 0.1,
+            bend_guard_mark_s: 8.0,
+            bend_guard_probation_s: 16.0,
             imu_gap_periods: pignav_mechanization::gap::DEFAULT_GAP_PERIODS,
             imu_gap_accel_std_mps2: 0.2,
             imu_gap_turn_rate_std_deg_s: 1.0,
@@ -208,6 +230,9 @@ impl FilterConfig {
             ("nhc_std_mps", self.nhc_std_mps),
             ("hold_std_deg", self.hold_std_deg),
             ("clone_park_std_deg", self.clone_park_std_deg),
+            ("bend_guard_min_deg", self.bend_guard_min_deg),
+            ("bend_guard_mark_s", self.bend_guard_mark_s),
+            ("bend_guard_probation_s", self.bend_guard_probation_s),
             ("imu_gap_accel_std_mps2", self.imu_gap_accel_std_mps2),
             ("imu_gap_turn_rate_std_deg_s", self.imu_gap_turn_rate_std_deg_s),
             ("imu_gap_roll_rate_std_deg_s", self.imu_gap_roll_rate_std_deg_s),
@@ -231,6 +256,9 @@ impl FilterConfig {
         }
         if !(self.gate_probability > 0.0 && self.gate_probability < 1.0) {
             return bad("gate_probability", "must be in (0, 1)");
+        }
+        if !(self.bend_guard_false_alarm > 0.0 && self.bend_guard_false_alarm < 1.0) {
+            return bad("bend_guard_false_alarm", "must be in (0, 1)");
         }
         Ok(())
     }

@@ -14,6 +14,7 @@
 //!
 //! Every update is χ²-gated on its whole innovation vector; rejections are counted.
 
+use crate::bend_guard::{BendGuard, Deflection, DeflectionNoise};
 use crate::chi2::chi2_quantile;
 use crate::config::{FilterConfig, JunctionModel};
 use crate::junction::Phase;
@@ -71,6 +72,10 @@ pub struct FilterStats {
     #[serde(default)]
     pub odometer_intervals: u64,
     pub segments_started: u64,
+    /// Turns of a held axis the bend guard found past the gyros' noise; each ends a hold
+    /// or restarts the probation after one.
+    #[serde(default)]
+    pub bend_guard_breaks: u64,
     /// Updates called outside an epoch (between `close_epoch` and the next due epoch).
     pub out_of_epoch_updates: u64,
     /// IMU gaps propagated with the coast model and its inflation ([`Ekf::predict`]).
@@ -190,6 +195,14 @@ pub struct Hold {
     pub segment: u64,
     pub pitch_rad: f64,
     pub heading_rad: f64,
+    /// Absent with `bend_guard = false` (and in older snapshots).
+    #[serde(default)]
+    pub guard: Option<BendGuard>,
+    /// After the bend guard ended the last hold, nothing is held before this time: the
+    /// guard watches the gyros alone until the pipe has been straight for
+    /// `bend_guard_probation_s` (0: held from the start).
+    #[serde(default)]
+    pub held_from_t_s: f64,
 }
 
 /// Odometer bookkeeping between odometer updates: the sample the next interval starts at
@@ -1506,6 +1519,25 @@ impl Ekf {
             self.pending_segment = Some(segment);
             return rep;
         };
+        if let Some(g) = hold.guard {
+            if let Some(turn) = self.bend_guard_turn(&g) {
+                if hold.held_from_t_s <= nav.t_s {
+                    self.undo_hold(nav, &g, &turn);
+                }
+                self.hold = Some(self.probation_hold(nav, segment));
+                self.stats.bend_guard_breaks += 1;
+                return rep;
+            }
+        }
+        if nav.t_s < hold.held_from_t_s {
+            return rep;
+        }
+        if hold.held_from_t_s > 0.0 {
+            // Straight for the probation: the hold starts afresh from here.
+            self.hold = None;
+            self.pending_segment = Some(segment);
+            return rep;
+        }
         let (_, pitch, heading) = euler_from_dcm(&nav.c_bn);
         let he = euler_sensitivity(&nav.c_bn);
         let r = self.cfg.hold_std_deg.to_radians().powi(2);
@@ -1520,8 +1552,105 @@ impl Ekf {
                 MeasRow { h, y: y[i], r }
             })
             .collect();
+        let before = self.x;
         self.count(&mut rep, &rows, |s| &mut s.hold);
+        let dx = self.x - before;
+        if let Some(g) = self.hold.as_mut().and_then(|h| h.guard.as_mut()) {
+            let v3 = |at: usize| Vector3::new(dx[at], dx[at + 1], dx[at + 2]);
+            g.add_hold_correction(&v3(ATT), &v3(BG));
+        }
         rep
+    }
+
+    /// The most significant turn of the held axis past the gyros' noise, if any
+    /// ([`crate::bend_guard`]).
+    fn bend_guard_turn(&self, g: &BendGuard) -> Option<Deflection> {
+        // The χ² quantile of 2 degrees of freedom is −2 ln p.
+        let chi2 = -2.0 * self.cfg.bend_guard_false_alarm.ln();
+        g.turned(
+            &self.deflection_noise(),
+            chi2,
+            self.cfg.bend_guard_min_deg.to_radians(),
+        )
+    }
+
+    /// The run.toml gyro specs as the guard's noise model.
+    fn deflection_noise(&self) -> DeflectionNoise {
+        DeflectionNoise {
+            arw_rad2_per_s: self.gyro_arw.powi(2),
+            bias_rw_rad2_per_s3: self.noise.gyro_bias,
+            // The PIG's wobble at either end of the window.
+            wobble_rad2: 2.0 * self.cfg.hold_std_deg.to_radians().powi(2),
+        }
+    }
+
+    /// Undoes what the holds did over the window the bend guard caught: the attitude goes
+    /// to the axis the gyros turned the window's start to, corrected by every other
+    /// update (the velocity turns with it), and the gyro bias loses what the holds taught
+    /// it. C_true = R(−ψ) C_est, so a turn ρ is ψ = −ρ.
+    fn undo_hold(&mut self, nav: &NavState, g: &BendGuard, turn: &Deflection) {
+        let rho = turn.axis_correction(&nav.c_bn, &g.now);
+        let bias = turn.hold_bias(&g.now);
+        let v_turned = dcm_from_rotation_vector(&rho) * nav.v_ned_mps;
+        let mut jump = Vector::zeros();
+        for i in 0..3 {
+            jump[VEL + i] = nav.v_ned_mps[i] - v_turned[i];
+            jump[ATT + i] = -rho[i];
+            jump[BG + i] = -bias[i];
+        }
+        self.x += jump;
+        // The attitude is now the gyros' over the window: as uncertain across the axis
+        // as the guard's own variance for it. (The jump's outer product, booked as a
+        // hidden turn's is, coupled the heading to the bias along the jump, and the
+        // next holds walked the heading back at 1 mrad/s; booking nothing left the
+        // smoothed track 2× worse than this on the slow run.)
+        let var = BendGuard::deflection_var(&self.deflection_noise(), &turn.from, nav.t_s);
+        let u = nav.c_bn.column(0).into_owned();
+        let across = (Matrix3::identity() - u * u.transpose()) * var;
+        for r in 0..3 {
+            for c in 0..3 {
+                self.p[(ATT + r, ATT + c)] += across[(r, c)];
+                self.p_pred[(ATT + r, ATT + c)] += across[(r, c)];
+            }
+        }
+    }
+
+    /// A hold that holds nothing for `bend_guard_probation_s` while its guard watches.
+    fn probation_hold(&self, nav: &NavState, segment: u64) -> Hold {
+        let (_, pitch, heading) = euler_from_dcm(&nav.c_bn);
+        Hold {
+            segment,
+            pitch_rad: pitch,
+            heading_rad: heading,
+            guard: Some(BendGuard::start(
+                nav.t_s,
+                &nav.c_bn,
+                self.bias_var_across(),
+                self.cfg.bend_guard_mark_s,
+            )),
+            held_from_t_s: nav.t_s + self.cfg.bend_guard_probation_s,
+        }
+    }
+
+    /// The larger variance of the gyro bias across the axis (body y, z): the PIG rolls.
+    fn bias_var_across(&self) -> f64 {
+        self.p[(BG + 1, BG + 1)].max(self.p[(BG + 2, BG + 2)])
+    }
+
+    /// Adds the epoch's gyros to the hold's guard.
+    fn turn_bend_guard(&mut self, nav: &NavState) {
+        let m = self.epoch_motion;
+        let bias_var = self.bias_var_across();
+        let Some(g) = self.hold.as_mut().and_then(|h| h.guard.as_mut()) else {
+            return;
+        };
+        if m.dt_s <= 0.0 {
+            return;
+        }
+        let w_in = earth::earth_rate_ned(nav.lat_rad)
+            + earth::transport_rate_ned(nav.lat_rad, nav.h_m, &nav.v_ned_mps);
+        let rate_nb = m.mean_rate() - nav.c_bn.tr_mul(&w_in);
+        g.add_epoch(nav.t_s, &nav.c_bn, &rate_nb, m.dt_s, bias_var);
     }
 
     /// The correction to feed back now; resets x̂ to zero. Odometer scales and the
@@ -1536,6 +1665,9 @@ impl Ekf {
             if self.cfg.junction_model == JunctionModel::Clone {
                 h.pitch_rad -= x[CLONE];
                 h.heading_rad = wrap_pi(h.heading_rad - x[CLONE + 1]);
+            }
+            if let Some(g) = h.guard.as_mut() {
+                g.add_feedback(&v3(ATT));
             }
         }
         self.correction_sum += x;
@@ -1570,6 +1702,7 @@ impl Ekf {
         };
         self.phi_epoch = Matrix::identity();
         self.correction_sum = Vector::zeros();
+        self.turn_bend_guard(nav);
         if let Some(segment) = self.pending_segment.take() {
             self.start_hold(nav, segment);
         }
@@ -1588,10 +1721,17 @@ impl Ekf {
     /// Roumeliotis & Burdick 2002), and J enters the next interval's Φ.
     fn start_hold(&mut self, nav: &NavState, segment: u64) {
         let (_, pitch, heading) = euler_from_dcm(&nav.c_bn);
+        let bias_var = self.bias_var_across();
+        let mark_s = self.cfg.bend_guard_mark_s;
         self.hold = Some(Hold {
             segment,
             pitch_rad: pitch,
             heading_rad: heading,
+            guard: self
+                .cfg
+                .bend_guard
+                .then(|| BendGuard::start(nav.t_s, &nav.c_bn, bias_var, mark_s)),
+            held_from_t_s: 0.0,
         });
         self.stats.segments_started += 1;
         if self.cfg.junction_model != JunctionModel::Clone {

@@ -11,6 +11,7 @@
 //! wheel (up to [`state::MAX_FILTER_WHEELS`]), and two clone states (pitch, heading of the
 //! current straight segment) for the `clone` junction model. See [`ekf`] for the protocol.
 
+pub mod bend_guard;
 pub mod chi2;
 pub mod config;
 pub mod ekf;
