@@ -347,8 +347,9 @@ const NOTES: &str = "\n## Notes\n
 1.5 mrad/s instead of 50 mrad/s, so field bends of 0.5–5° (0.6–35 mrad/s) are found; a \
 junction opened by the gyro must have turned about one axis (its rate integrated in a \
 roll-free frame ≥ 0.2° and ≥ half of ∫|rate|), which rejects vibration; the gyro floor \
-is learned only while moving (like the accel floor) and not inside a bend; an open bend holds at 0.75 of the \
-threshold; welds inside a bend are emitted as weld events of their own (the bend used \
+is learned only while moving (like the accel floor) and not inside a bend; an open bend holds down to 0.3 of the \
+threshold or the straight pipe's median + 4 MAD-σ, whichever is higher (0.75 of the threshold \
+until session 14: the filter held a gentle bend's easement after the span straight); welds inside a bend are emitted as weld events of their own (the bend used \
 to swallow them); a weld's span is trimmed to the samples at ≥ 30 % of its peak \
 amplitude (the 0.16 s window fit spreads a 10–100 ms jolt across the window).
 - `fos_accel` and `wavelet` are the chapter's accel-only methods: they cannot see a \

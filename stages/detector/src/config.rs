@@ -76,8 +76,15 @@ pub struct DetectorConfig {
     pub bend_min_coherence: f64,
     /// Fused: once a bend is open it stays active while the turn rate exceeds this
     /// fraction of the gyro threshold (hysteresis: a field bend whose rate hovers near
-    /// the threshold is one bend, not several).
+    /// the threshold is one bend, not several). 0.3, not 0.75: the span then follows the
+    /// easement out (the filter holds straight what is outside the span: a 4° bend over
+    /// 40–100 m at 1–3 m/s left the smoothed track 0.12 m off at 0.75, 0.06 m at 0.3).
     pub bend_hold_fraction: f64,
+    /// ... and above median + k·1.4826·MAD of the straight pipe's turn rate, whatever
+    /// the fraction: with vibration 0.3 of the threshold lies inside the noise, and a
+    /// synthetic bend stayed open 0.28 s past its end (0.14 s with k = 4). 6 kept it
+    /// within 0.1 s but, in the simulator's quiet gyros, gave back half of what 0.3 won.
+    pub bend_hold_k_mad: f64,
     /// Fused: girth welds inside a bend are reported as weld events of their own (the
     /// pipe tally needs every weld; the bend alone would swallow them).
     pub welds_inside_bends: bool,
@@ -137,7 +144,8 @@ impl Default for DetectorConfig {
             bend_min_rate_rad_s: 0.0015,
             bend_min_coherent_angle_rad: 0.2f64.to_radians(),
             bend_min_coherence: 0.5,
-            bend_hold_fraction: 0.75,
+            bend_hold_fraction: 0.3,
+            bend_hold_k_mad: 4.0,
             welds_inside_bends: true,
             merge_gap_s: 0.1,
             max_latency_s: 0.5,

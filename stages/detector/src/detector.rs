@@ -836,6 +836,13 @@ impl JunctionDetector {
         Some(g.max(self.config.bend_min_rate_rad_s))
     }
 
+    /// The turn rate an open bend stays open above: a fraction of the threshold, but not
+    /// into the straight pipe's own noise (vibration kept a bend open past its end).
+    fn gyro_hold_level(&self) -> Option<f64> {
+        let noise = self.state.gyro_floor.upper(self.config.bend_hold_k_mad)?;
+        Some((self.gyro_threshold()? * self.config.bend_hold_fraction).max(noise))
+    }
+
     /// Odometer speed over the speed window ending at t (m/s).
     fn speed_at(&self, t_s: f64) -> Option<f64> {
         let w = self.config.speed_window_s;
@@ -875,6 +882,7 @@ impl JunctionDetector {
         let upto = self.state.acc_ready.min(self.state.gyro_ready);
         let thr_acc = self.accel_threshold();
         let thr_gyro = self.gyro_threshold();
+        let hold_gyro = self.gyro_hold_level();
         let dt = 1.0 / self.imu_rate_hz;
         let fused = self.config.method == Method::Fused;
         while self.state.next_class < upto {
@@ -892,11 +900,11 @@ impl JunctionDetector {
             if fused && acc_on {
                 acc_on = self.speed_at(t).is_none_or(|v| v >= self.config.min_speed_mps);
             }
-            let hold = match self.state.open {
-                Some(o) if o.gyro_seen => self.config.bend_hold_fraction,
-                _ => 1.0,
+            let level = match self.state.open {
+                Some(o) if o.gyro_seen => hold_gyro,
+                _ => thr_gyro,
             };
-            let gyro_on = fused && thr_gyro.is_some_and(|thr| rate > thr * hold);
+            let gyro_on = fused && level.is_some_and(|l| rate > l);
             if fused && self.config.welds_inside_bends {
                 self.track_burst(j, t, amp, acc_on);
             }
