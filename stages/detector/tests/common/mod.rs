@@ -46,6 +46,11 @@ pub struct Scenario {
     pub vibration_mps2: f64,
     /// Gyro vibration std at 2 m/s (rad/s), proportional to speed.
     pub gyro_vibration_rad_s: f64,
+    /// Length of a bend's raised-cosine ramps (s); None: a quarter of the bend, at most
+    /// 0.15 s.
+    pub bend_ramp_s: Option<f64>,
+    /// Gyro angle random walk (°/√h).
+    pub gyro_arw_deg_per_sqrt_h: f64,
 }
 
 impl Default for Scenario {
@@ -60,6 +65,8 @@ impl Default for Scenario {
             stalls: vec![(35.0, 1.5, 3.0), (75.0, 1.0, 5.0)],
             vibration_mps2: 0.15,
             gyro_vibration_rad_s: 0.005,
+            bend_ramp_s: None,
+            gyro_arw_deg_per_sqrt_h: 0.3,
         }
     }
 }
@@ -87,11 +94,12 @@ fn speed_profile(sc: &Scenario, t: f64) -> f64 {
     v
 }
 
-fn turn_rate(sc: &Scenario, t: f64) -> f64 {
+/// The bends' turn rate at `t` (rad/s).
+pub fn turn_rate(sc: &Scenario, t: f64) -> f64 {
     sc.bends
         .iter()
         .map(|&(t0, dur, peak)| {
-            let ramp = (0.25 * dur).min(0.15);
+            let ramp = sc.bend_ramp_s.unwrap_or((0.25 * dur).min(0.15));
             peak * smoothstep(t - t0, ramp) * (1.0 - smoothstep(t - (t0 + dur - ramp), ramp))
         })
         .sum()
@@ -143,7 +151,7 @@ pub fn generate(sc: &Scenario, seed: u64) -> Run {
     truth.sort_by(|a, b| a.t_start.total_cmp(&b.t_start));
     // Pass 2: sensors.
     let accel_white = (0.05 / 60.0) / dt.sqrt(); // VRW 0.05 m/s/√h
-    let gyro_white = (0.3f64.to_radians() / 60.0) / dt.sqrt(); // ARW 0.3 °/√h
+    let gyro_white = (sc.gyro_arw_deg_per_sqrt_h.to_radians() / 60.0) / dt.sqrt();
     let wn = Normal::new(0.0, 1.0).unwrap();
     let phi_ar = 0.9f64;
     let ar_gain = (1.0 - phi_ar * phi_ar).sqrt();
