@@ -14,9 +14,11 @@
 //! bias's uncertainty then and the PIG's wobble allow. Past it, the segment was not
 //! straight: the filter takes back what the holds did over the window (the attitude goes
 //! to the gyros' axis with every other update's correction kept, the bias loses the
-//! holds' share; [`crate::Ekf::update_junction_hold`]) and starts a new hold. The windows are bounded because over a whole segment the bias the launcher left
-//! (3 °/h over 500 s: 0.4°) hides a bend; the holds learn the bias, so a window's start
-//! knows it well.
+//! holds' share; [`crate::Ekf::update_junction_hold`]), holds nothing until the pipe has
+//! been straight for a probation, and then starts a new hold. The windows are bounded
+//! because over a whole segment the bias the launcher left hides a bend (on the slow run
+//! the gyro-only axis had drifted 0.8° in 520 s before its bend); the holds learn the
+//! bias, so a window's start knows it well.
 
 use nalgebra::{Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
