@@ -200,9 +200,9 @@ pub struct Hold {
     pub guard: Option<BendGuard>,
     /// After the bend guard ended the last hold, nothing is held before this time: the
     /// guard watches the gyros alone until the pipe has been straight for
-    /// `bend_guard_probation_s` (0: held from the start).
+    /// `bend_guard_probation_s`, and a hold then starts afresh.
     #[serde(default)]
-    pub held_from_t_s: f64,
+    pub probation_until_t_s: Option<f64>,
 }
 
 /// Odometer bookkeeping between odometer updates: the sample the next interval starts at
@@ -1521,7 +1521,7 @@ impl Ekf {
         };
         if let Some(g) = hold.guard {
             if let Some(turn) = self.bend_guard_turn(&g) {
-                if hold.held_from_t_s <= nav.t_s {
+                if hold.probation_until_t_s.is_none() {
                     self.undo_hold(nav, &g, &turn);
                 }
                 self.hold = Some(self.probation_hold(nav, segment));
@@ -1529,13 +1529,12 @@ impl Ekf {
                 return rep;
             }
         }
-        if nav.t_s < hold.held_from_t_s {
-            return rep;
-        }
-        if hold.held_from_t_s > 0.0 {
-            // Straight for the probation: the hold starts afresh from here.
-            self.hold = None;
-            self.pending_segment = Some(segment);
+        if let Some(until) = hold.probation_until_t_s {
+            if nav.t_s >= until {
+                // Straight for the probation: the hold starts afresh from here.
+                self.hold = None;
+                self.pending_segment = Some(segment);
+            }
             return rep;
         }
         let (_, pitch, heading) = euler_from_dcm(&nav.c_bn);
@@ -1622,14 +1621,19 @@ impl Ekf {
             segment,
             pitch_rad: pitch,
             heading_rad: heading,
-            guard: Some(BendGuard::start(
-                nav.t_s,
-                &nav.c_bn,
-                self.bias_var_across(),
-                self.cfg.bend_guard_mark_s,
-            )),
-            held_from_t_s: nav.t_s + self.cfg.bend_guard_probation_s,
+            guard: Some(self.new_guard(nav)),
+            probation_until_t_s: Some(nav.t_s + self.cfg.bend_guard_probation_s),
         }
+    }
+
+    /// A bend guard starting at `nav`.
+    fn new_guard(&self, nav: &NavState) -> BendGuard {
+        BendGuard::start(
+            nav.t_s,
+            &nav.c_bn,
+            self.bias_var_across(),
+            self.cfg.bend_guard_mark_s,
+        )
     }
 
     /// The larger variance of the gyro bias across the axis (body y, z): the PIG rolls.
@@ -1721,17 +1725,12 @@ impl Ekf {
     /// Roumeliotis & Burdick 2002), and J enters the next interval's Φ.
     fn start_hold(&mut self, nav: &NavState, segment: u64) {
         let (_, pitch, heading) = euler_from_dcm(&nav.c_bn);
-        let bias_var = self.bias_var_across();
-        let mark_s = self.cfg.bend_guard_mark_s;
         self.hold = Some(Hold {
             segment,
             pitch_rad: pitch,
             heading_rad: heading,
-            guard: self
-                .cfg
-                .bend_guard
-                .then(|| BendGuard::start(nav.t_s, &nav.c_bn, bias_var, mark_s)),
-            held_from_t_s: 0.0,
+            guard: self.cfg.bend_guard.then(|| self.new_guard(nav)),
+            probation_until_t_s: None,
         });
         self.stats.segments_started += 1;
         if self.cfg.junction_model != JunctionModel::Clone {
