@@ -18,7 +18,7 @@ use criterion::{black_box, criterion_group, criterion_main, BatchSize, Criterion
 use pignav_core::imu::ImuIncrement;
 use pignav_core::runfolder::{names, ImuReader, OdometerRecord, RunFolder, TrajectoryRow};
 use pignav_detector::{DetectorConfig, JunctionDetector};
-use pignav_filter::{run_offline, Ekf, EpochRecord, FilterConfig, Phase};
+use pignav_filter::{run_offline, Ekf, EpochRecord, FilterConfig, Phase, Standstill};
 use pignav_mechanization::{NavState, Strapdown, StrapdownConfig};
 use pignav_sim::{ImuErrorModel, Scenario, Trajectory};
 use pignav_smoother::{Smoother, SmootherConfig, SmootherMode};
@@ -134,7 +134,7 @@ fn build_inputs() -> Inputs {
             snap = Some((ekf.clone(), nav, (d_t_s, d.clone())));
         }
         if nav.t_s <= STATIC_S {
-            ekf.update_static(&nav);
+            ekf.update_static(&nav, Standstill::Launcher);
         } else {
             ekf.update_nhc(&nav);
             ekf.update_odometer(&nav, d_t_s, &d);

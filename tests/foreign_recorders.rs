@@ -30,7 +30,7 @@ fn copy_dir(from: &Path, to: &Path) {
 }
 
 /// Rewrites `file` of `run` line by line: `f(line_index, line)` returns its new text.
-fn rewrite(run: &Path, file: &str, f: impl Fn(usize, &str) -> String) {
+fn rewrite(run: &Path, file: &str, mut f: impl FnMut(usize, &str) -> String) {
     let p = run.join(file);
     let text = std::fs::read_to_string(&p).unwrap();
     let out: String = text.lines().enumerate().map(|(i, l)| f(i, l)).collect();
@@ -624,4 +624,144 @@ fn a_field_bend_too_slow_for_the_detector_is_not_held_straight() {
         "unguarded smoothed max {held} m: the holds hold the bend"
     );
     assert!(guard < 0.1, "guarded smoothed max {guard} m");
+}
+
+/// The rows of a CSV file after its header, as numbers (every field of our simulator's
+/// sensor and truth files is one).
+fn numeric_rows(run: &Path, file: &str) -> Vec<Vec<f64>> {
+    let text = std::fs::read_to_string(run.join(file)).unwrap();
+    text.lines()
+        .skip(1)
+        .map(|l| l.split(',').map(|f| f.parse().unwrap()).collect())
+        .collect()
+}
+
+#[test]
+fn an_imu_that_ends_with_the_wheels_gives_the_receiver_fix_its_epoch() {
+    // A recorder that stops every sensor at one instant: the receiver fix (run.toml [end]
+    // without t: "the last odometer sample") then falls after the last 10 Hz epoch, and
+    // was dropped with the samples after it. The end of the inputs now closes an epoch
+    // on the last sample.
+    let dir = tempfile::tempdir().unwrap();
+    let run = simulate(dir.path(), "e2e_scenario.toml", 21);
+    let toml = std::fs::read_to_string(run.join("run.toml")).unwrap();
+    let arrival = toml.lines().find(|l| l.starts_with("t = ")).expect("[end] t");
+    std::fs::write(
+        run.join("run.toml"),
+        toml.replacen(&format!("{arrival}\n"), "", 1),
+    )
+    .unwrap();
+    let full = dir.path().join("full");
+    run_ok(&run, &full, "threads", &["--quiet"], LIMIT);
+    let t_first = first_time(&run, "imu.csv");
+    let odometer = numeric_rows(&run, "odometer.csv");
+    let t_last = odometer.last().unwrap()[0];
+    // The last odometer row in the receiver that lies half an epoch off the epoch grid.
+    let t_cut = odometer
+        .iter()
+        .rev()
+        .map(|r| r[0])
+        .find(|t| ((t - t_first) / 0.1).fract() > 0.4 && ((t - t_first) / 0.1).fract() < 0.6)
+        .unwrap();
+    assert!(t_last - t_cut < 1.0, "cut at {t_cut}, the run ends at {t_last}");
+    drop_rows(&run, "odometer.csv", |t| t > t_cut);
+    drop_rows(&run, "imu.csv", |t| t > t_cut);
+    let threads = dir.path().join("threads");
+    let processes = dir.path().join("processes");
+    run_ok(&run, &threads, "threads", &["--quiet"], LIMIT);
+    run_ok(&run, &processes, "processes", &["--quiet"], LIMIT);
+    assert_same_results(&threads, &processes, "inputs ending together");
+    assert_eq!(counter(&counters(&threads), "filter", "references_unapplied"), 0);
+    let t_imu_end = numeric_rows(&run, "imu.csv").last().unwrap()[0];
+    assert!(t_cut - t_imu_end < 0.003, "the IMU ends at {t_imu_end}");
+    let forward = read_all::<TrajectoryRow>(&threads.join("trajectory.csv")).unwrap();
+    let last = forward.last().unwrap();
+    assert_eq!(last.t, t_imu_end, "the last epoch is the last IMU sample");
+    // The fix (σ 0.05 m, end_position_std_m) is in the last epoch's covariance.
+    assert!(
+        last.std_n < 0.05 && last.std_e < 0.05,
+        "σ {} / {} m",
+        last.std_n,
+        last.std_e
+    );
+    assert_eq!(
+        forward_rows_before(&threads, t_cut - 1.0),
+        forward_rows_before(&full, t_cut - 1.0),
+        "the rows before the end must not change"
+    );
+}
+
+#[test]
+fn a_tool_that_rolls_while_its_wheels_stand_still_keeps_its_roll() {
+    // A recorder's tool turns about its axis at 0.3 °/s once stopped in the receiver,
+    // the wheels still (a simulator with roll as a function of time writes this). The
+    // zero-rate update there is the wrong model: the gate refuses it, and the lock-out
+    // recovery used to force it through by teaching the gyro bias the turn, so the roll
+    // stopped turning with the tool (7° off after 25 s of a foreign simulator's receiver).
+    let dir = tempfile::tempdir().unwrap();
+    let run = simulate(dir.path(), "e2e_scenario.toml", 21);
+    // run.toml [end] t: the arrival in the receiver, 10 s before the end.
+    let toml = std::fs::read_to_string(run.join("run.toml")).unwrap();
+    let arrival = toml.lines().find(|l| l.starts_with("t = ")).expect("[end] t");
+    let t_roll = arrival["t = ".len()..].parse::<f64>().unwrap() + 1.0;
+    // An encoder that stands still reads the same count (our simulator adds its noise
+    // to every row): the receiver is then a standstill for the filter.
+    let mut parked: Option<String> = None;
+    rewrite(&run, "odometer.csv", |i, line| {
+        let t = line.split(',').next().unwrap().parse::<f64>();
+        match (i, t) {
+            (0, _) | (_, Err(_)) => format!("{line}\n"),
+            (_, Ok(t)) if t < t_roll - 1.0 => format!("{line}\n"),
+            (_, Ok(t)) => {
+                let counts = line.split_once(',').unwrap().1.to_string();
+                let counts = parked.get_or_insert(counts).clone();
+                format!("{t},{counts}\n")
+            }
+        }
+    });
+    let rate = 0.3f64.to_radians();
+    let text = std::fs::read_to_string(run.join("imu.csv")).unwrap();
+    let mut lines = text.lines();
+    let header = lines.next().unwrap();
+    assert!(
+        header.starts_with("t,dthx"),
+        "{header}: the test writes increments"
+    );
+    let mut out = format!("{header}\n");
+    let mut t_prev = f64::NAN;
+    for l in lines {
+        let r: Vec<f64> = l.split(',').map(|f| f.parse().unwrap()).collect();
+        let (t, dt) = (r[0], r[0] - t_prev);
+        t_prev = t;
+        if t <= t_roll {
+            out.push_str(&format!("{l}\n"));
+            continue;
+        }
+        // Resolved in the body turned by φ about x: u' = R_x(φ)ᵀ u.
+        let phi = rate * (t - t_roll);
+        let (s, c) = phi.sin_cos();
+        let turn = |y: f64, z: f64| (c * y + s * z, -s * y + c * z);
+        let (gy, gz) = turn(r[2], r[3]);
+        let (ay, az) = turn(r[5], r[6]);
+        out.push_str(&format!(
+            "{t},{:e},{gy:e},{gz:e},{:e},{ay:e},{az:e}\n",
+            r[1] + rate * dt,
+            r[4]
+        ));
+    }
+    std::fs::write(run.join("imu.csv"), out).unwrap();
+    let threads = dir.path().join("threads");
+    run_ok(&run, &threads, "threads", &["--quiet"], LIMIT);
+    let truth = numeric_rows(&run, "truth.csv");
+    let truth_end = truth.last().unwrap();
+    let turned_deg = (rate * (truth_end[0] - t_roll)).to_degrees();
+    assert!(turned_deg > 2.0, "the tool turns {turned_deg}° in the receiver");
+    for sol in ["trajectory.csv", "smoothed.csv"] {
+        let rows = read_all::<TrajectoryRow>(&threads.join(sol)).unwrap();
+        let at_end = rows.iter().rev().find(|r| r.t <= truth_end[0]).unwrap();
+        let err = (at_end.roll - truth_end[7] - turned_deg + 180.0).rem_euclid(360.0) - 180.0;
+        // The gyros' own error over 9 s (ARW, bias) is millidegrees; the test allows 0.2°.
+        assert!(err.abs() < 0.2, "{sol}: roll {err:+.3}° off at the end");
+    }
+    assert_eq!(counter(&counters(&threads), "filter", "lockout_recoveries"), 0);
 }

@@ -203,14 +203,14 @@ impl StageLogic for FilterStage {
         let (agms, end_t_s) = self.filter.unapplied_references();
         for a in &agms {
             tracing::warn!(
-                "AGM {} at t={} s lies after the last navigation epoch: not applied",
+                "AGM {} at t={} s lies more than an epoch after the last IMU sample: not applied",
                 a.id,
                 a.t
             );
         }
         if let Some(t) = end_t_s {
             tracing::warn!(
-                "run.toml [end]: the receiver fix at t={t} s lies after the last navigation epoch: not applied"
+                "run.toml [end]: the receiver fix at t={t} s lies more than an epoch after the last IMU sample: not applied"
             );
         }
         self.references_unapplied = agms.len() as u64 + u64::from(end_t_s.is_some());

@@ -33,6 +33,15 @@ use pignav_core::runfolder::RunConfig;
 use pignav_mechanization::{GapDetector, NavCorrection, NavState, Strapdown};
 use serde::{Deserialize, Serialize};
 
+/// Where the PIG stands still, for [`Ekf::update_static`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Standstill {
+    /// The `static_s` of run.toml `[start]`.
+    Launcher,
+    /// The wheels stopped later in the run (`standstill_zupt`), the receiver included.
+    Stall,
+}
+
 /// Accepted / rejected counts of one kind of update.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
 pub struct UpdateCount {
@@ -701,12 +710,17 @@ impl Ekf {
         for (s, v) in a.c_dt.iter_mut().zip(c.iter()) {
             *s += v * inc.dt_s;
         }
-        let vb = c.tr_mul(&nav.v_ned_mps);
+        // The step's body-frame displacement is the trapezoid of the body velocities at its
+        // two ends, each in its own attitude: the end velocity alone put the INS half a
+        // sample ahead of the wheels (a·dt/2 of speed), and both in the end attitude give
+        // a bend a sideways velocity of v·Δψ/2.
+        let prev = &self.last_nav;
+        let vb = (prev.c_bn.tr_mul(&prev.v_ned_mps) + c.tr_mul(&nav.v_ned_mps)) * 0.5;
         self.epoch_motion.add(&vb, inc);
         let mut step = MotionAccum::default();
         step.add(&vb, inc);
         self.odo.push_step(nav.t_s, step);
-        self.distance_m += nav.v_ned_mps.norm() * inc.dt_s;
+        self.distance_m += (prev.v_ned_mps.norm() + nav.v_ned_mps.norm()) * 0.5 * inc.dt_s;
         self.last_nav = *nav;
         // 1 ns of slack: ten 400 Hz steps sum to 0.025 s only to rounding.
         if self.prop.dt_s >= self.cfg.propagate_interval_s - 1e-9 {
@@ -780,6 +794,20 @@ impl Ekf {
             h_m: nav.h_m,
         });
         if !self.in_epoch && nav.t_s >= self.next_epoch_t_s - 1e-9 {
+            self.p_pred = self.p;
+            self.in_epoch = true;
+        }
+        self.in_epoch
+    }
+
+    /// The inputs ended between two epochs: the last predicted sample becomes an epoch (P
+    /// brought to it, as [`Ekf::predict`] does when one is due), so the samples after the
+    /// last full epoch and a reference that falls among them (a receiver fix at "the last
+    /// odometer sample", FORMATS.md) are not lost. False when no sample came since the
+    /// last epoch closed.
+    pub fn end_on_last_sample(&mut self) -> bool {
+        if !self.in_epoch && self.epoch_motion.dt_s > 0.0 {
+            self.propagate();
             self.p_pred = self.p;
             self.in_epoch = true;
         }
@@ -903,9 +931,14 @@ impl Ekf {
         symmetrize(&mut self.p);
     }
 
-    /// Zero-velocity and zero-angular-rate update while static in the launcher: v = 0 and
-    /// the compensated mean rate equals the Earth rate resolved in the body frame.
-    pub fn update_static(&mut self, nav: &NavState) -> UpdateReport {
+    /// Zero-velocity and zero-angular-rate update while static: v = 0 and the compensated
+    /// mean rate equals the Earth rate resolved in the body frame. In the launcher both
+    /// have the lock-out recovery (a turn-on bias run.toml cannot state is learnt there);
+    /// at a stall only the zero velocity has it: the wheels stop, but the tool may still
+    /// turn about its axis (in a receiver trap, in the flow), and a zero rate the gate
+    /// keeps refusing there is the gyros being right; forced through, it would teach the
+    /// bias the turn and stop the attitude turning with the tool.
+    pub fn update_static(&mut self, nav: &NavState, at: Standstill) -> UpdateReport {
         self.note_update_time();
         let mut rep = UpdateReport::none();
         let mut rows = Vec::with_capacity(3);
@@ -940,7 +973,10 @@ impl Ekf {
                     }
                 })
                 .collect();
-            self.count_recoverable(&mut rep, &rows, |s| &mut s.zaru);
+            match at {
+                Standstill::Launcher => self.count_recoverable(&mut rep, &rows, |s| &mut s.zaru),
+                Standstill::Stall => self.count(&mut rep, &rows, |s| &mut s.zaru),
+            }
         }
         // Odometer bookkeeping restarts when the PIG starts to move.
         self.odo = OdoState::default();

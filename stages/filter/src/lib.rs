@@ -27,7 +27,7 @@ pub mod synthetic;
 pub mod wheel_offsets;
 
 pub use config::{FilterConfig, JunctionModel};
-pub use ekf::{Ekf, FilterStats, Hold, UpdateCount, UpdateReport};
+pub use ekf::{Ekf, FilterStats, Hold, Standstill, UpdateCount, UpdateReport};
 pub use junction::{junctions_from_truth, JunctionKind, JunctionSpan, Phase, SegmentTracker};
 pub use offline::{run_offline, run_offline_streaming, EpochOutput, OfflineResult, OfflineSummary};
 pub use online::{FilterOutput, OnlineFilter, RunTiming};

@@ -7,7 +7,7 @@
 //! junction holds from the given spans, AGM passages, the launcher position at the end of
 //! the static phase and the receiver position ([end], at `t` or the last odometer sample).
 
-use crate::ekf::{Ekf, FilterStats};
+use crate::ekf::{Ekf, FilterStats, Standstill};
 use crate::junction::{JunctionSpan, SegmentTracker};
 use crate::odometer::{epoch_wheels, EpochWheels};
 use crate::record::EpochRecord;
@@ -184,11 +184,19 @@ pub fn run_offline_streaming(
     let (mut next_agm, mut agms_used, mut end_used, mut start_used) = (0usize, 0u64, false, false);
     let mut prev_d: Option<[f64; MAX_WHEELS]> = None;
     let mut epochs = 0u64;
-    for rec in imu.by_ref() {
-        let Some(inc) = builder.push(&rec?) else { continue };
-        sd.step(&inc);
-        if !ekf.predict_strapdown(&sd) {
-            continue;
+    let mut ended = false;
+    while !ended {
+        match imu.next() {
+            Some(rec) => {
+                let Some(inc) = builder.push(&rec?) else { continue };
+                sd.step(&inc);
+                if !ekf.predict_strapdown(&sd) {
+                    continue;
+                }
+            }
+            // As the online filter's `finish`: the samples after the last full epoch close one.
+            None if ekf.end_on_last_sample() => ended = true,
+            None => break,
         }
         let nav = *sd.state();
         let t = nav.t_s;
@@ -203,7 +211,7 @@ pub fn run_offline_streaming(
         };
         prev_d = d;
         if t <= t_static_end {
-            ekf.update_static(&nav);
+            ekf.update_static(&nav, Standstill::Launcher);
             if t + cfg.epoch_s > t_static_end && !start_used {
                 let s = &rc.start;
                 ekf.update_position(
@@ -219,7 +227,7 @@ pub fn run_offline_streaming(
             }
         } else {
             if cfg.standstill_zupt && standstill {
-                ekf.update_static(&nav);
+                ekf.update_static(&nav, Standstill::Stall);
             } else {
                 ekf.update_level(&nav);
                 ekf.update_nhc(&nav);
@@ -232,14 +240,16 @@ pub fn run_offline_streaming(
                 ekf.update_junction_hold(&nav, phase);
             }
         }
-        while let Some(a) = agms.get(next_agm).filter(|a| a.t <= t) {
+        // As the online filter's: the last epoch takes the references up to an epoch after it.
+        let reach_s = if ended { cfg.epoch_s } else { 0.0 };
+        while let Some(a) = agms.get(next_agm).filter(|a| a.t <= t + reach_s) {
             ekf.update_position(&nav, a.lat.to_radians(), a.lon.to_radians(), a.h, a.t, agm_std);
             next_agm += 1;
             agms_used += 1;
             reference = true;
         }
         if let (Some(e), Some(te)) = (&rc.end, end_t) {
-            if !end_used && t >= te {
+            if !end_used && t + reach_s >= te {
                 ekf.update_position(
                     &nav,
                     e.lat.to_radians(),

@@ -20,7 +20,7 @@
 //! stream has passed them, so each update sees the same data in every run and however the
 //! streams are cut into messages.
 
-use crate::ekf::Ekf;
+use crate::ekf::{Ekf, Standstill};
 use crate::junction::{JunctionSpan, Phase, SegmentTracker};
 use crate::odometer::{epoch_wheels, EpochWheels, GAP_SLACK_S};
 use crate::record::EpochRecord;
@@ -93,6 +93,9 @@ pub struct OnlineFilter {
     wheels: usize,
     start_used: bool,
     end_used: bool,
+    /// The mechanization state of the last sample stepped, for the epoch the end of the
+    /// inputs closes there ([`Ekf::end_on_last_sample`]).
+    last_mech: Option<NavState>,
     agm_std_m: f64,
 }
 
@@ -196,6 +199,7 @@ impl OnlineFilter {
             wheels: 0,
             start_used: false,
             end_used: false,
+            last_mech: None,
             agm_std_m,
         })
     }
@@ -296,6 +300,16 @@ impl OnlineFilter {
     pub fn finish(&mut self, out: &mut Vec<FilterOutput>) -> Result<(), FilterError> {
         self.finished_inputs = true;
         self.drain(out)?;
+        if let (Some(mech), Some(ekf)) = (self.last_mech, self.ekf.as_mut()) {
+            if ekf.end_on_last_sample() {
+                let virtual_nav = mech.corrected_by(self.offset.correction());
+                // The inputs' last sample closes the run: a reference up to an epoch
+                // after it (a receiver fix at the last odometer row, a few ms past the
+                // last IMU row) is the velocity's extrapolation over that time away.
+                let reach_s = self.cfg.epoch_s;
+                self.close_due_epoch(&mech, &virtual_nav, false, reach_s, out);
+            }
+        }
         if let Some(e) = self.current_epoch.take() {
             self.send_correction(e, out);
         }
@@ -303,8 +317,8 @@ impl OnlineFilter {
     }
 
     /// The position references the run named but the filter never reached (after
-    /// [`OnlineFilter::finish`]): AGM passages still queued, and the receiver fix when
-    /// its time lies after the last navigation epoch.
+    /// [`OnlineFilter::finish`]): AGM passages and the receiver fix more than an epoch
+    /// after the last IMU sample.
     pub fn unapplied_references(&self) -> (Vec<&AgmRecord>, Option<f64>) {
         let end = self
             .timing
@@ -416,12 +430,28 @@ impl OnlineFilter {
                 .ekf
                 .insert(Ekf::new(self.cfg.clone(), &self.run, &virtual_nav)?),
         };
+        self.last_mech = Some(*mech);
         if !ekf.predict(&virtual_nav, inc) {
             return Ok(());
         }
-        let reference = self.epoch_updates(&virtual_nav, unclassified);
+        self.close_due_epoch(mech, &virtual_nav, unclassified, 0.0, out);
+        Ok(())
+    }
+
+    /// The updates, feedback and record of the epoch the EKF found due at `virtual_nav`
+    /// (the mechanization's `mech` with the corrections it has not applied yet); position
+    /// references up to `reach_s` after it are applied in it.
+    fn close_due_epoch(
+        &mut self,
+        mech: &NavState,
+        virtual_nav: &NavState,
+        unclassified: bool,
+        reach_s: f64,
+        out: &mut Vec<FilterOutput>,
+    ) {
+        let reference = self.epoch_updates(virtual_nav, unclassified, reach_s);
         let Some(ekf) = self.ekf.as_mut() else {
-            return Ok(());
+            return;
         };
         let c = ekf.feedback();
         self.offset.set(self.offset.error() + vector_of(&c));
@@ -433,12 +463,11 @@ impl OnlineFilter {
             record: Box::new(record),
             reference,
         });
-        Ok(())
     }
 
-    /// The updates of one navigation epoch (as the offline driver does them); true when an
-    /// absolute position reference was used.
-    fn epoch_updates(&mut self, nav: &NavState, unclassified: bool) -> bool {
+    /// The updates of one navigation epoch (as the offline driver does them), with the
+    /// position references up to `reach_s` after it; true when one was used.
+    fn epoch_updates(&mut self, nav: &NavState, unclassified: bool, reach_s: f64) -> bool {
         let t = nav.t_s;
         let fix = self.wheels_at(t);
         let d = fix.and_then(|(d, _)| d);
@@ -462,7 +491,7 @@ impl OnlineFilter {
         };
         let mut reference = false;
         if t <= t_static_end {
-            ekf.update_static(nav);
+            ekf.update_static(nav, Standstill::Launcher);
             if t + cfg.epoch_s > t_static_end && !self.start_used {
                 let s = &self.run.start;
                 ekf.update_position(
@@ -478,7 +507,7 @@ impl OnlineFilter {
             }
         } else {
             if cfg.standstill_zupt && standstill {
-                ekf.update_static(nav);
+                ekf.update_static(nav, Standstill::Stall);
             } else {
                 ekf.update_level(nav);
                 ekf.update_nhc(nav);
@@ -490,7 +519,7 @@ impl OnlineFilter {
                 ekf.update_junction_hold(nav, phase);
             }
         }
-        while let Some(a) = self.agms.front().filter(|a| a.t <= t) {
+        while let Some(a) = self.agms.front().filter(|a| a.t <= t + reach_s) {
             ekf.update_position(
                 nav,
                 a.lat.to_radians(),
@@ -503,7 +532,7 @@ impl OnlineFilter {
             reference = true;
         }
         if let (Some(e), Some(te)) = (&self.run.end, self.timing.t_end_s) {
-            if !self.end_used && t >= te {
+            if !self.end_used && t + reach_s >= te {
                 ekf.update_position(
                     nav,
                     e.lat.to_radians(),

@@ -305,7 +305,7 @@ fn static_updates_observe_the_gyro_bias() {
         };
         sd.step(&inc);
         if ekf.predict_strapdown(&sd) {
-            ekf.update_static(sd.state());
+            ekf.update_static(sd.state(), Standstill::Launcher);
             let c = ekf.feedback();
             sd.apply_correction(&c);
             ekf.close_epoch(sd.state());
