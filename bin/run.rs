@@ -198,6 +198,14 @@ pub fn run(args: &RunArgs, quiet: bool) -> Result<()> {
     if let Some(e) = &ctx.early_launch {
         tracing::warn!("{}: {e}", ctx.run.path(names::RUN_TOML).display());
     }
+    for w in &ctx.run.reversed_wheels {
+        tracing::warn!(
+            "{}: field 'd{}': the wheel counts backwards while the others count forwards (a reversed \
+             encoder or sign): read with its sign turned",
+            ctx.run.path(names::ODOMETER).display(),
+            w + 1
+        );
+    }
     // Before any stage starts: stage threads and processes inherit the CPU set.
     pin_to_cpus(&ctx.config.engine.cpus).context("pignav.toml: field 'engine.cpus'")?;
     std::fs::create_dir_all(&p.out).with_context(|| format!("{}: cannot create", p.out.display()))?;

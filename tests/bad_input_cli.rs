@@ -114,8 +114,10 @@ fn edit_toml(run: &Path, from: &str, to: &str) -> usize {
 }
 
 /// Recovery counters of the stages (the loss counters are checked by the engine tests).
-const RECOVERIES: [(&str, &str); 14] = [
+const RECOVERIES: [(&str, &str); 16] = [
     ("ingest", "imu_gaps"),
+    ("ingest", "odometer_wheels_reversed"),
+    ("detector", "odometer_wheels_stalled"),
     ("ingest", "imu_same_time_rows"),
     ("ingest", "odometer_same_time_rows"),
     ("ingest", "imu_saturated"),
@@ -349,6 +351,31 @@ fn an_odometer_that_counts_backwards_is_an_error_naming_the_row() {
 }
 
 #[test]
+fn one_wheel_counting_backwards_is_read_with_its_sign_turned() {
+    // Wheel d2's encoder mounted mirrored: the slip screen dropped it as slipping, and the
+    // junction detector, which takes the median of the wheels (with two, their mean: 0),
+    // saw a PIG at rest, found no junction, and the holds held every bend straight.
+    let c = Case::new(|r| {
+        let mut l = lines(r, "odometer.csv");
+        for row in l.iter_mut().skip(1) {
+            let mut f: Vec<String> = row.split(',').map(str::to_string).collect();
+            f[2] = (-f[2].parse::<f64>().unwrap()).to_string();
+            *row = f.join(",");
+        }
+        write(r, "odometer.csv", &l);
+    });
+    let counts = c.succeeds();
+    c.logs(&format!(
+        "{}: field 'd2': the wheel counts backwards while the others count forwards",
+        c.p("odometer.csv")
+    ));
+    assert_recoveries(&counts, &[("ingest", "odometer_wheels_reversed", 1)]);
+    // −(−x) = x: the run is the good folder's, to the byte.
+    let good = Case::new(|_| {});
+    assert_same_results(&good.out, &c.out, "one wheel reversed");
+}
+
+#[test]
 fn run_toml_absurd_static_time() {
     let mut line = 0;
     let c = Case::new(|r| line = edit_toml(r, "static_s = 8.0", "static_s = 1e9"));
@@ -555,6 +582,9 @@ fn a_dead_wheel_is_named_and_the_others_carry_the_run() {
         "odometer.csv: wheel d2 was excluded as slipping in {excluded} of "
     ));
     c.logs("(dead, blocked, or a wrong pulse constant?); the other wheels carried the run");
+    // The detector leaves it out of its distance too (with three wheels the median already
+    // did).
+    assert_eq!(counter(&counts, "detector", "odometer_wheels_stalled"), 1);
 }
 
 #[test]

@@ -765,3 +765,53 @@ fn a_tool_that_rolls_while_its_wheels_stand_still_keeps_its_roll() {
     }
     assert_eq!(counter(&counters(&threads), "filter", "lockout_recoveries"), 0);
 }
+
+#[test]
+fn a_two_wheel_tool_with_a_dead_wheel_keeps_its_junction_distances() {
+    // Of two wheels the median is the mean: a wheel that stops turning (jammed, lifted,
+    // a dead encoder) halved the detector's distance, so every junction's log distance
+    // and every joint length after it. The detector now leaves a stalled wheel out.
+    let dir = tempfile::tempdir().unwrap();
+    let run = simulate(dir.path(), "e2e_scenario.toml", 21);
+    let two_wheels = |run: &Path, dead: bool| {
+        let mut first_d2: Option<String> = None;
+        rewrite(run, "odometer.csv", |i, line| {
+            let f: Vec<&str> = line.split(',').collect();
+            let d2 = if dead && i > 0 {
+                first_d2.get_or_insert_with(|| f[2].to_string()).clone()
+            } else {
+                f[2].to_string()
+            };
+            format!("{},{},{d2}\n", f[0], f[1])
+        });
+    };
+    let dead = dir.path().join("dead_run");
+    copy_dir(&run, &dead);
+    two_wheels(&run, false);
+    two_wheels(&dead, true);
+    let (good_out, dead_out) = (dir.path().join("good"), dir.path().join("dead"));
+    run_ok(&run, &good_out, "threads", &["--quiet"], LIMIT);
+    run_ok(&dead, &dead_out, "processes", &["--quiet"], LIMIT);
+    let good: Vec<JunctionRow> = read_all(&good_out.join("junctions.csv")).unwrap();
+    let found: Vec<JunctionRow> = read_all(&dead_out.join("junctions.csv")).unwrap();
+    assert!(good.len() >= 3, "{} junctions", good.len());
+    assert_eq!(good.len(), found.len());
+    for (g, d) in good.iter().zip(&found) {
+        // Up to one judging window (0.5 m) is lost once; the wheels' own scales differ
+        // by ~0.5 %: 0.5 m + 0.01 × 52 m.
+        assert!(
+            (g.distance_start - d.distance_start).abs() < 1.0,
+            "junction at {} m, {} m with the dead wheel",
+            g.distance_start,
+            d.distance_start
+        );
+    }
+    assert_eq!(
+        counter(&counters(&dead_out), "detector", "odometer_wheels_stalled"),
+        1
+    );
+    assert_eq!(
+        counter(&counters(&good_out), "detector", "odometer_wheels_stalled"),
+        0
+    );
+}

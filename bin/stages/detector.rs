@@ -7,7 +7,7 @@
 use super::StageContext;
 use anyhow::Result;
 use pignav_core::attitude::pitch_heading_from_dcm;
-use pignav_detector::{DetectorConfig, JunctionDetector, JunctionEvent, JunctionKind};
+use pignav_detector::{DetectorConfig, JunctionDetector, JunctionEvent, JunctionKind, WheelTravel};
 use pignav_topology::messages::{Header, JunctionWire};
 use pignav_topology::{Message, Outputs, StageLogic};
 
@@ -29,6 +29,8 @@ pub mod code {
 pub struct DetectorStage {
     config: DetectorConfig,
     detector: Option<JunctionDetector>,
+    /// The one distance the detector runs on, from the wheels.
+    wheels: WheelTravel,
     last_header: Header,
 }
 
@@ -41,6 +43,7 @@ impl DetectorStage {
         Ok(Self {
             config,
             detector: None,
+            wheels: WheelTravel::default(),
             last_header: Header::default(),
         })
     }
@@ -86,32 +89,6 @@ fn event_wire(header: Header, e: &JunctionEvent) -> JunctionWire {
     }
 }
 
-/// Wheels sorted on the stack; a gauge with more falls back to the heap.
-const MAX_STACK_WHEELS: usize = 8;
-
-/// The middle wheel reading: one slipping wheel cannot move it.
-fn median_distance(d: &[f64]) -> f64 {
-    let mut stack = [0.0; MAX_STACK_WHEELS];
-    let mut heap = Vec::new();
-    let v: &mut [f64] = if d.len() <= MAX_STACK_WHEELS {
-        stack[..d.len()].copy_from_slice(d);
-        &mut stack[..d.len()]
-    } else {
-        heap.extend_from_slice(d);
-        &mut heap
-    };
-    v.sort_unstable_by(f64::total_cmp);
-    let n = v.len();
-    if n == 0 {
-        // No wheel: not finite, so the detector rejects and counts the sample.
-        f64::NAN
-    } else if n % 2 == 1 {
-        v[n / 2]
-    } else {
-        0.5 * (v[n / 2 - 1] + v[n / 2])
-    }
-}
-
 impl StageLogic for DetectorStage {
     fn on_message(&mut self, input: usize, msg: &Message, out: &mut Outputs<'_>) -> Result<()> {
         match (input, msg) {
@@ -131,7 +108,7 @@ impl StageLogic for DetectorStage {
             (ODOMETER, Message::Odometer(batch)) => {
                 if let Some(det) = &mut self.detector {
                     for r in batch.records() {
-                        det.push_odometer(r.t, median_distance(r.distances()))?;
+                        det.push_odometer(r.t, self.wheels.distance_m(r.distances()))?;
                     }
                 }
                 Ok(())
@@ -151,25 +128,15 @@ impl StageLogic for DetectorStage {
         }
     }
 
+    fn counters(&self) -> Vec<(String, u64)> {
+        vec![("odometer_wheels_stalled".into(), self.wheels.stalls())]
+    }
+
     /// The end of data classifies the tail: publish what it finalised.
     fn on_end(&mut self, out: &mut Outputs<'_>) -> Result<()> {
         if let Some(det) = &mut self.detector {
             det.finish();
         }
         self.publish(self.last_header, out)
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::median_distance;
-
-    #[test]
-    fn median_distance_ignores_one_slipping_wheel_on_stack_and_heap() {
-        assert_eq!(median_distance(&[10.0, 10.2, 3.0]), 10.0);
-        assert_eq!(median_distance(&[10.0, 10.2, 3.0, 10.4]), 0.5 * (10.0 + 10.2));
-        let many: Vec<f64> = (0..11).map(|i| f64::from(i) * 0.5).rev().collect();
-        assert_eq!(median_distance(&many), 2.5);
-        assert!(median_distance(&[]).is_nan());
     }
 }

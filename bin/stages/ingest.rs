@@ -32,6 +32,8 @@ pub struct IngestStage {
     /// The epoch after the last one released.
     next_epoch: u64,
     wheels: u32,
+    /// Wheels read with their sign turned (`RunFolder::reversed_wheels`).
+    wheels_reversed: u64,
 }
 
 impl IngestStage {
@@ -51,6 +53,7 @@ impl IngestStage {
             epoch_events: Vec::new(),
             next_epoch: 0,
             wheels,
+            wheels_reversed: ctx.run.reversed_wheels.len() as u64,
         })
     }
 
@@ -200,6 +203,7 @@ impl StageLogic for IngestStage {
             ("imu_saturated".into(), stats.imu_saturated),
             ("odometer_gaps".into(), stats.odometer_gaps),
             ("after_imu_end".into(), stats.after_imu_end),
+            ("odometer_wheels_reversed".into(), self.wheels_reversed),
         ];
         c.extend(self.replay.live_counters());
         c

@@ -6,7 +6,7 @@
 //! as 10 s: a 1.7 km/s velocity correction 20 s later), so the wheels have the last word:
 //! [`RunFolder::early_launch`] finds when they turned within the declared period.
 
-use super::{names, RunFolder, MAX_WHEELS};
+use super::{names, OdometerRecord, RunFolder, MAX_WHEELS};
 use crate::InputError;
 
 /// Least median wheel travel (m) that shows the PIG moving, whatever run.toml's odometer
@@ -139,44 +139,58 @@ pub const DIRECTION_CHECK_TRAVEL_M: f64 = 10.0;
 pub const DIRECTION_CHECK_HORIZON_S: f64 = 3600.0;
 
 impl RunFolder {
-    /// Error when the wheels count backwards: the median wheel travel reaches
-    /// −[`DIRECTION_CHECK_TRAVEL_M`] before +[`DIRECTION_CHECK_TRAVEL_M`] (FORMATS.md's
-    /// distances grow as the PIG travels; a reversed encoder or sign made the filter
-    /// refuse 336 odometer updates and put the track 1.2 km off, warnings only). A PIG
-    /// pushed back by the flow for metres is not caught, nor is anything after
+    /// The wheels' direction, settled once one wheel has gone [`DIRECTION_CHECK_TRAVEL_M`]
+    /// either way since the first reading (FORMATS.md's distances grow as the PIG
+    /// travels). A wheel then half that far backwards while another is as far forwards
+    /// has its encoder or sign reversed (a wheel cannot roll back under a PIG going on):
+    /// it is read with its sign turned from then on ([`RunFolder::reversed_wheels`],
+    /// returned; the caller logs it). Error when no wheel counts forwards: the median
+    /// travel backwards (a reversed encoder or sign on every wheel made the filter refuse
+    /// 336 odometer updates and put the track 1.2 km off, warnings only). A PIG pushed
+    /// back by the flow for metres is not caught, nor is anything after
     /// [`DIRECTION_CHECK_HORIZON_S`]. Rows that do not read end the check, as in
     /// [`RunFolder::early_launch`].
-    pub fn check_odometer_direction(&self) -> Result<(), InputError> {
+    pub fn check_odometer_direction(&mut self) -> Result<Vec<usize>, InputError> {
         let Ok(mut odometer) = self.odometer() else {
-            return Ok(());
+            return Ok(Vec::new());
         };
-        let mut travel_since_first = TravelSinceFirst::default();
-        let mut t_first = None;
+        let mut first: Option<OdometerRecord> = None;
         while let Some(Ok(rec)) = odometer.next() {
-            if rec.t - *t_first.get_or_insert(rec.t) > DIRECTION_CHECK_HORIZON_S {
-                return Ok(());
-            }
-            let Some(travel) = travel_since_first.of(rec.distances()) else {
+            let d = rec.distances();
+            if d.iter().any(|x| !x.is_finite()) {
                 continue;
-            };
-            if travel >= DIRECTION_CHECK_TRAVEL_M {
-                return Ok(());
             }
-            if travel <= -DIRECTION_CHECK_TRAVEL_M {
-                let (path, line) = odometer.path_and_line();
-                return Err(InputError::new(
-                    path,
-                    Some(line),
-                    Some("d1"),
-                    format!(
-                        "the wheels count backwards: {travel:.1} m since the first reading (t={}): the \
-                         distances must grow as the PIG travels (a reversed encoder or sign?)",
-                        rec.t
-                    ),
-                ));
+            let first = first.get_or_insert(rec);
+            if rec.t - first.t > DIRECTION_CHECK_HORIZON_S {
+                return Ok(Vec::new());
             }
+            let travel: Vec<f64> = d.iter().zip(first.distances()).map(|(x, x0)| x - x0).collect();
+            if travel.iter().all(|x| x.abs() < DIRECTION_CHECK_TRAVEL_M) {
+                continue;
+            }
+            let half = 0.5 * DIRECTION_CHECK_TRAVEL_M;
+            let backwards: Vec<usize> = (0..travel.len()).filter(|&i| travel[i] <= -half).collect();
+            if backwards.is_empty() {
+                return Ok(Vec::new());
+            }
+            if travel.iter().any(|&x| x >= half) {
+                self.reversed_wheels = backwards.clone();
+                return Ok(backwards);
+            }
+            let median = median_travel(d, first.distances());
+            let (path, line) = odometer.path_and_line();
+            return Err(InputError::new(
+                path,
+                Some(line),
+                Some("d1"),
+                format!(
+                    "the wheels count backwards: {median:.1} m since the first reading (t={}): the \
+                     distances must grow as the PIG travels (a reversed encoder or sign?)",
+                    rec.t
+                ),
+            ));
         }
-        Ok(())
+        Ok(Vec::new())
     }
 }
 
@@ -359,7 +373,7 @@ mod tests {
     #[test]
     fn wheels_counting_backwards_are_an_error_and_forwards_or_pushed_back_are_not() {
         let tmp = tempfile::tempdir().unwrap();
-        let run = folder(tmp.path(), &odometer(2, |_, t| -(t - 60.0).max(0.0)));
+        let mut run = folder(tmp.path(), &odometer(2, |_, t| -(t - 60.0).max(0.0)));
         let p = tmp.path().join(names::ODOMETER);
         assert_eq!(
             run.check_odometer_direction().unwrap_err().to_string(),
@@ -369,14 +383,14 @@ mod tests {
                 p.display()
             )
         );
-        let run = folder(tmp.path(), &odometer(2, rolling_from(60.0)));
-        assert!(run.check_odometer_direction().is_ok());
+        let mut run = folder(tmp.path(), &odometer(2, rolling_from(60.0)));
+        assert_eq!(run.check_odometer_direction().unwrap(), Vec::<usize>::new());
         // Pushed back 5 m by the flow, then on its way.
-        let run = folder(
+        let mut run = folder(
             tmp.path(),
             &odometer(2, |_, t| if t < 40.0 { -t / 8.0 } else { t - 45.0 }),
         );
-        assert!(run.check_odometer_direction().is_ok());
+        assert_eq!(run.check_odometer_direction().unwrap(), Vec::<usize>::new());
         // At rest for more than the horizon, then backwards: the check stopped reading.
         let rows = |horizon_s: f64| {
             let mut s = String::from("t,d1\n");
@@ -386,10 +400,33 @@ mod tests {
             }
             s
         };
-        let run = folder(tmp.path(), &rows(DIRECTION_CHECK_HORIZON_S + 10.0));
-        assert!(run.check_odometer_direction().is_ok());
-        let run = folder(tmp.path(), &rows(DIRECTION_CHECK_HORIZON_S - 20.0));
+        let mut run = folder(tmp.path(), &rows(DIRECTION_CHECK_HORIZON_S + 10.0));
+        assert_eq!(run.check_odometer_direction().unwrap(), Vec::<usize>::new());
+        let mut run = folder(tmp.path(), &rows(DIRECTION_CHECK_HORIZON_S - 20.0));
         assert!(run.check_odometer_direction().is_err());
+    }
+
+    #[test]
+    fn a_wheel_counting_backwards_against_the_others_is_read_with_its_sign_turned() {
+        let tmp = tempfile::tempdir().unwrap();
+        // Wheel d2 of three reads minus the travel (a mirrored encoder), d3 is dead.
+        let mut run = folder(
+            tmp.path(),
+            &odometer(3, |i, t| {
+                let s = (t - 60.0).max(0.0);
+                [s, -s, 0.0][i]
+            }),
+        );
+        assert_eq!(run.check_odometer_direction().unwrap(), vec![1]);
+        assert_eq!(run.reversed_wheels, vec![1]);
+        let last = run.odometer().unwrap().last().unwrap().unwrap();
+        assert_eq!(last.distances(), &[20.0, 20.0, 0.0]);
+        // The launch is then seen from the median of the wheels as read.
+        assert!(run.early_launch().unwrap().is_none());
+        // Both wheels backwards: no wheel tells the sign, an error as above.
+        let mut run = folder(tmp.path(), &odometer(2, |_, t| -(t - 60.0).max(0.0)));
+        assert!(run.check_odometer_direction().is_err());
+        assert!(run.reversed_wheels.is_empty());
     }
 
     #[test]

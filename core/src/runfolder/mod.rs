@@ -58,6 +58,10 @@ pub struct RunFolder {
     /// Keys of `run.toml` this format version does not know, ignored
     /// ([`RunConfig::parse_with_unknown_keys`]); `pignav run` logs them once.
     pub unknown_keys: Vec<crate::InputError>,
+    /// Odometer wheels (0-based) found counting backwards while the others count forwards
+    /// ([`RunFolder::check_odometer_direction`]): [`RunFolder::odometer`] reads them with
+    /// their sign turned.
+    pub reversed_wheels: Vec<usize>,
 }
 
 impl RunFolder {
@@ -86,6 +90,7 @@ impl RunFolder {
             dir: dir.to_path_buf(),
             config,
             unknown_keys,
+            reversed_wheels: Vec::new(),
         })
     }
 
@@ -103,7 +108,7 @@ impl RunFolder {
     }
 
     pub fn odometer(&self) -> Result<OdometerReader, crate::InputError> {
-        OdometerReader::open(&self.path(names::ODOMETER))
+        Ok(OdometerReader::open(&self.path(names::ODOMETER))?.reversing(&self.reversed_wheels))
     }
 
     /// AGM passages, time-ordered; empty when `agm.csv` is absent. A file listed in

@@ -386,6 +386,8 @@ impl OdometerRecord {
 pub struct OdometerReader {
     rows: CsvRowReader,
     wheels: usize,
+    /// −1 for a wheel read with its sign turned ([`OdometerReader::reversing`]), else 1.
+    sign: [f64; MAX_WHEELS],
     order: TimeOrder,
     same_time: SameTime,
     last: Option<OdometerRecord>,
@@ -410,6 +412,7 @@ impl OdometerReader {
         Ok(Self {
             rows,
             wheels,
+            sign: [1.0; MAX_WHEELS],
             order: TimeOrder::default(),
             same_time: SameTime::default(),
             last: None,
@@ -420,6 +423,14 @@ impl OdometerReader {
 
     pub fn wheels(&self) -> usize {
         self.wheels
+    }
+
+    /// Reads the `reversed` wheels (0-based; others ignored) with their sign turned.
+    pub fn reversing(mut self, reversed: &[usize]) -> Self {
+        for &w in reversed.iter().filter(|&&w| w < self.wheels) {
+            self.sign[w] = -1.0;
+        }
+        self
     }
 
     /// Rows found at the time of the row before, dropped: a cumulative distance read
@@ -449,7 +460,9 @@ impl OdometerReader {
             wheels: self.wheels,
             d: [0.0; MAX_WHEELS],
         };
-        rec.d[..self.wheels].copy_from_slice(&f[1..]);
+        for (d, (x, sign)) in rec.d.iter_mut().zip(f[1..].iter().zip(&self.sign)) {
+            *d = x * sign;
+        }
         Ok(rec)
     }
 }

@@ -416,7 +416,7 @@ fn main() -> Result<()> {
         "Each seed k simulates the scenario with `geometry_seed = k` (another line: bends, \
          welds, speed plan, stalls) and noise seed k; the run folder is written by \
          `pignav_sim::simulate` and read back through `RunFolder` + `RunReplay`, so every \
-         detector sees what `pignav run` sees. Odometer distance: median of the wheels. \
+         detector sees what `pignav run` sees. Odometer distance: median of the wheels (a stalled wheel left out, `WheelTravel`). \
          All three detectors run through `detect_batch` with their default config and \
          run.toml's `joint_length_m` (the corridor has none: no prior).\n\n\
          Scoring (`pignav_score::junctions`, default options): one-to-one matching of \

@@ -19,8 +19,10 @@ pub mod config;
 pub mod detector;
 pub mod fos;
 pub mod wavelet;
+pub mod wheels;
 
 pub use config::{DetectorConfig, Method};
 pub use detector::{
     detect_batch, weld_prior, DetectorError, DetectorSnapshot, JunctionDetector, JunctionEvent, JunctionKind,
 };
+pub use wheels::WheelTravel;

@@ -7,7 +7,8 @@
 use anyhow::{bail, Context, Result};
 use pignav_core::imu::ImuIncrement;
 use pignav_core::runfolder::{names, read_all, JunctionTruth, RunFolder};
-use pignav_detector::{DetectorConfig, JunctionEvent, JunctionKind, Method};
+use pignav_detector::wheels::median_distance as median;
+use pignav_detector::{DetectorConfig, JunctionEvent, JunctionKind, Method, WheelTravel};
 use pignav_ingest::{RunReplay, SensorEvent};
 use pignav_score::junctions::{DetectedKind, Detection};
 use std::path::Path;
@@ -47,26 +48,17 @@ pub fn simulate_and_read(sc: &pignav_sim::Scenario, seed: u64, dir: &Path) -> Re
     Ok(run)
 }
 
-fn median(v: &[f64]) -> f64 {
-    let mut s = v.to_vec();
-    s.sort_by(f64::total_cmp);
-    let n = s.len();
-    if n % 2 == 1 {
-        s[n / 2]
-    } else {
-        0.5 * (s[n / 2 - 1] + s[n / 2])
-    }
-}
-
 /// Reads a run folder through the ingest stage.
 pub fn read_run(dir: &Path) -> Result<SimRun> {
     let folder = RunFolder::open(dir)?;
     let mut imu = Vec::new();
     let mut odo = Vec::new();
+    // The detector stage's one distance from the wheels.
+    let mut wheels = WheelTravel::default();
     for ev in RunReplay::open(&folder)? {
         match ev? {
             SensorEvent::Imu(inc) => imu.push(inc),
-            SensorEvent::Odometer(o) => odo.push((o.t, median(o.distances()))),
+            SensorEvent::Odometer(o) => odo.push((o.t, wheels.distance_m(o.distances()))),
             SensorEvent::Agm(_) => {}
         }
     }
