@@ -219,16 +219,44 @@ enum Form {
     Rates,
 }
 
-/// Writes the run folder: imu.csv at `imu_hz` in `form`, two exact wheels at 50 Hz,
-/// truth at 10 Hz, AGMs every 300 m, run.toml with the receiver fix (no `t`).
-fn write_run(dir: &Path, form: Form, imu_hz: f64) -> PathBuf {
+/// The IMU's mount on the tool: turned by `pitch_deg` about the tool's y axis, then
+/// `yaw_deg` about its z axis (C_tool←imu = R_z(yaw) R_y(pitch)).
+#[derive(Clone, Copy)]
+struct Mount {
+    pitch_deg: f64,
+    yaw_deg: f64,
+}
+
+impl Mount {
+    const ALIGNED: Mount = Mount {
+        pitch_deg: 0.0,
+        yaw_deg: 0.0,
+    };
+
+    /// A tool-frame vector in the IMU's axes: R_y(pitch)ᵀ R_z(yaw)ᵀ v.
+    fn to_imu(self, v: V3) -> V3 {
+        let (sy, cy) = self.yaw_deg.to_radians().sin_cos();
+        let (sp, cp) = self.pitch_deg.to_radians().sin_cos();
+        let w = [cy * v[0] + sy * v[1], -sy * v[0] + cy * v[1], v[2]];
+        [cp * w[0] - sp * w[2], w[1], sp * w[0] + cp * w[2]]
+    }
+}
+
+/// Writes the run folder: imu.csv at `imu_hz` in `form` from an IMU on `mount`, two
+/// exact wheels at 50 Hz, truth (of the tool) at 10 Hz, AGMs every 300 m, run.toml with
+/// the receiver fix (no `t`).
+fn write_run(dir: &Path, form: Form, imu_hz: f64, mount: Mount) -> PathBuf {
     let (lat0, lon0, heading0, static_s) = (
         52.1f64.to_radians(),
         5.3f64.to_radians(),
         33f64.to_radians(),
         40.0,
     );
-    let truth = trajectory(lat0, lon0, heading0, static_s);
+    let mut truth = trajectory(lat0, lon0, heading0, static_s);
+    for x in &mut truth {
+        x.w_ib = mount.to_imu(x.w_ib);
+        x.f_b = mount.to_imu(x.f_b);
+    }
     let run = dir.join(match form {
         Form::Increments => "outside_increments",
         Form::Rates => "outside_rates",
@@ -361,7 +389,7 @@ fn exact_sensors_from_an_outside_generator_give_millimetres() {
         (Form::Increments, 100.0, 0.015, 0.003),
         (Form::Rates, 200.0, 0.03, 0.003),
     ] {
-        let run = write_run(&base, form, hz);
+        let run = write_run(&base, form, hz, Mount::ALIGNED);
         let out = run.with_extension("out");
         run_ok(&run, &out, "threads", &["--quiet"], LIMIT);
         let c = counters(&out);
@@ -372,4 +400,25 @@ fn exact_sensors_from_an_outside_generator_give_millimetres() {
         assert!(forward < forward_max, "{hz} Hz: forward max {forward} m");
         assert!(smoothed < smoothed_max, "{hz} Hz: smoothed max {smoothed} m");
     }
+}
+
+#[test]
+fn an_imu_turned_on_its_mount_is_found_and_the_pipe_axis_held() {
+    // The IMU sits 0.5° pitched and −0.4° yawed on the tool, which rolls 10 ± 20°. The
+    // wheels and the pipe go along the tool's axis, not the IMU's x: until session 15 the
+    // non-holonomic constraint and the holds took the IMU's x for it (a Python version of
+    // this generator: smoothed max 5.7 m for 0.5° of pitch, 0.9 m for 0.5° of yaw).
+    let dir = tempfile::tempdir().unwrap();
+    let base = std::env::var_os("OUTSIDE_GENERATOR_DIR").map_or(dir.path().to_path_buf(), PathBuf::from);
+    let mount = Mount {
+        pitch_deg: 0.5,
+        yaw_deg: -0.4,
+    };
+    let run = write_run(&base, Form::Increments, 100.0, mount);
+    let out = run.with_extension("mounted.out");
+    run_ok(&run, &out, "threads", &["--quiet"], LIMIT);
+    let smoothed = scored(&out, &run, "smoothed", "max");
+    println!("mounted 0.5° / −0.4°: smoothed max {smoothed:.4} m");
+    // Exact sensors: what is left is the estimate's convergence, a few mm when written.
+    assert!(smoothed < 0.02, "smoothed max {smoothed} m");
 }

@@ -82,10 +82,11 @@ pub struct BendGuard {
 }
 
 impl BendGuard {
-    pub fn start(t_s: f64, c_bn: &Matrix3<f64>, bias_var_rad2_s2: f64, mark_every_s: f64) -> Self {
+    /// A guard from `t_s`, the pipe axis then `axis_ned` (unit, NED).
+    pub fn start(t_s: f64, axis_ned: &Vector3<f64>, bias_var_rad2_s2: f64, mark_every_s: f64) -> Self {
         let now = GuardSums {
             t_s,
-            axis_ned: c_bn.column(0).into_owned().into(),
+            axis_ned: (*axis_ned).into(),
             bias_var_rad2_s2,
             ..GuardSums::default()
         };
@@ -117,18 +118,21 @@ impl BendGuard {
 
     /// Adds one epoch ending at `t_s`: `rate_nb` is its mean compensated body rate less the
     /// navigation frame's rotation (ω_nb^b = ω_ib^b − C_n^b ω_in^n, Groves eq. 5.35),
-    /// `c_bn` the attitude then. Over Δt the rate turns C_b^n by R(C_b^n ω Δt) on the left
+    /// `c_bn` the attitude then and `axis_ned` the pipe axis (unit; the IMU's x unless it
+    /// is misaligned on the tool, which rolls about the pipe's axis, not the IMU's). Over
+    /// Δt the rate turns C_b^n by R(C_b^n ω Δt) on the left
     /// (C R(θ) = R(Cθ) C). `bias_var` is the bias's variance across the axis now, kept
     /// with a mark if one is due.
     pub fn add_epoch(
         &mut self,
         t_s: f64,
         c_bn: &Matrix3<f64>,
+        axis_ned: &Vector3<f64>,
         rate_nb_rad_s: &Vector3<f64>,
         dt_s: f64,
         bias_var_rad2_s2: f64,
     ) {
-        let u = c_bn.column(0).into_owned();
+        let u = *axis_ned;
         // Across the epoch's mean axis: a roll of φ projected with the end's axis leaves
         // φ·Δu/2 in the deflection, which a rolling PIG sums over a bend.
         let mid = (u + Vector3::from(self.now.axis_ned)).normalize();
@@ -192,16 +196,16 @@ impl BendGuard {
 }
 
 impl Deflection {
-    /// The rotation that takes `c_bn`'s axis onto the one the gyros turned the window's
+    /// The rotation that takes the pipe axis `axis_ned` onto the one the gyros turned the window's
     /// start axis to, corrected as every update but the holds corrected it (ψ rotates
     /// by R(−ψ)), across the axis (no roll): what undoes the holds. `now` is the guard's
     /// sums at the same time.
-    pub fn axis_correction(&self, c_bn: &Matrix3<f64>, now: &GuardSums) -> Vector3<f64> {
+    pub fn axis_correction(&self, axis_ned: &Vector3<f64>, now: &GuardSums) -> Vector3<f64> {
         let start = Vector3::from(self.from.axis_ned);
         let others = Vector3::from(now.other_attitude_rad) - Vector3::from(self.from.other_attitude_rad);
         let gyros = start + self.rotation.cross(&start);
         let free = gyros - others.cross(&gyros);
-        let nominal = c_bn.column(0).into_owned();
+        let nominal = *axis_ned;
         let s = nominal.cross(&free);
         if s.norm() < 1e-15 {
             return Vector3::zeros();
@@ -232,11 +236,11 @@ mod tests {
         // turns at 1 mrad/s about the NED down axis, in 10 ms steps.
         let c0 = dcm_from_euler(0.0, 0.0, 30f64.to_radians());
         let mut c = c0;
-        let mut g = BendGuard::start(0.0, &c, 0.0, 2.0);
+        let mut g = BendGuard::start(0.0, &c.column(0).into_owned(), 0.0, 2.0);
         for k in 1..=1000 {
             let rate = c.transpose() * Vector3::new(0.0, 0.0, 1e-3) + Vector3::new(2.0, 0.0, 0.0);
             c *= dcm_from_rotation_vector(&(rate * 0.01));
-            g.add_epoch(k as f64 * 0.01, &c, &rate, 0.01, 0.0);
+            g.add_epoch(k as f64 * 0.01, &c, &c.column(0).into_owned(), &rate, 0.01, 0.0);
         }
         let d = g.turned(&QUIET, 25.0, 1e-3).expect("the axis turned");
         assert_eq!(d.from.t_s, 0.0, "the longest window is the most significant");
@@ -251,7 +255,7 @@ mod tests {
             d.rotation
         );
         // The correction turns the start attitude onto the integrated axis.
-        let turned = dcm_from_rotation_vector(&d.axis_correction(&c0, &g.now)) * c0;
+        let turned = dcm_from_rotation_vector(&d.axis_correction(&c0.column(0).into_owned(), &g.now)) * c0;
         assert!((turned.column(0) - u).norm() < 1e-4);
         let (_, _, h) = euler_from_dcm(&turned);
         assert!((h - 30f64.to_radians() - 0.01).abs() < 1e-5);
@@ -260,15 +264,29 @@ mod tests {
     #[test]
     fn the_bias_the_holds_taught_in_a_window_is_put_back_into_its_rate() {
         let c = Matrix3::identity();
-        let mut g = BendGuard::start(0.0, &c, 0.0, 1.0);
+        let mut g = BendGuard::start(0.0, &c.column(0).into_owned(), 0.0, 1.0);
         for k in 1..=10 {
-            g.add_epoch(k as f64 * 0.1, &c, &Vector3::zeros(), 0.1, 0.0);
+            g.add_epoch(
+                k as f64 * 0.1,
+                &c,
+                &c.column(0).into_owned(),
+                &Vector3::zeros(),
+                0.1,
+                0.0,
+            );
         }
         // From t = 1 s the holds taught the bias 0.5 mrad/s about body z; the compensated
         // rate then reads zero, but a window's start bias sees the turn.
         g.add_hold_correction(&Vector3::zeros(), &Vector3::new(0.0, 0.0, 5e-4));
         for k in 11..=30 {
-            g.add_epoch(k as f64 * 0.1, &c, &Vector3::zeros(), 0.1, 0.0);
+            g.add_epoch(
+                k as f64 * 0.1,
+                &c,
+                &c.column(0).into_owned(),
+                &Vector3::zeros(),
+                0.1,
+                0.0,
+            );
         }
         let from_start = g.rotation_since(&g.marks[0]);
         assert!((from_start.z - 1e-3).abs() < 1e-12, "{from_start}");
@@ -283,9 +301,16 @@ mod tests {
     #[test]
     fn marks_keep_the_newest_windows() {
         let c = Matrix3::identity();
-        let mut g = BendGuard::start(0.0, &c, 0.0, 2.0);
+        let mut g = BendGuard::start(0.0, &c.column(0).into_owned(), 0.0, 2.0);
         for k in 1..=100 {
-            g.add_epoch(k as f64 * 0.5, &c, &Vector3::zeros(), 0.5, 0.0);
+            g.add_epoch(
+                k as f64 * 0.5,
+                &c,
+                &c.column(0).into_owned(),
+                &Vector3::zeros(),
+                0.5,
+                0.0,
+            );
         }
         // Marks at 0, 2, ..., 50 s: the last MARKS of them.
         let mut t: Vec<f64> = g.marks.iter().map(|m| m.t_s).collect();
@@ -313,8 +338,15 @@ mod tests {
     #[test]
     fn turned_needs_both_the_statistic_and_the_floor() {
         let c = Matrix3::identity();
-        let mut g = BendGuard::start(0.0, &c, 0.0, 10.0);
-        g.add_epoch(1.0, &c, &Vector3::new(0.0, 0.0, 1e-3), 1.0, 0.0);
+        let mut g = BendGuard::start(0.0, &c.column(0).into_owned(), 0.0, 10.0);
+        g.add_epoch(
+            1.0,
+            &c,
+            &c.column(0).into_owned(),
+            &Vector3::new(0.0, 0.0, 1e-3),
+            1.0,
+            0.0,
+        );
         let noise = DeflectionNoise {
             arw_rad2_per_s: 1e-8,
             ..QUIET

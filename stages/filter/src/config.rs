@@ -71,6 +71,15 @@ pub struct FilterConfig {
     pub nhc_std_mps: f64,
     /// Lever arm (body FRD, m) of the point whose lateral/vertical velocity is zero.
     pub nhc_lever_arm_m: [f64; 3],
+    /// Prior 1σ (deg) of the IMU's misalignment on the pipe axis in pitch, estimated as a
+    /// constant state (gravity makes it quick to learn); a tiny value (1e-6) takes the
+    /// IMU's x axis for the pipe's in that plane.
+    pub imu_pitch_misalignment_std_deg: f64,
+    /// The same in yaw. Only speed changes and the holds of a rolling tool tell it from a
+    /// heading error, so its prior is small: 1° cost the corridor's forward clone solution
+    /// 0.108 → 0.154 m of landmark mean, 0.1° costs 0.108 → 0.115 m and still finds a 1°
+    /// yaw (docs/ACCURACY.md, session 15).
+    pub imu_yaw_misalignment_std_deg: f64,
     /// Zero-velocity/zero-rate updates whenever every wheel stood still over the epoch
     /// (a stalled PIG), not only in the launcher.
     pub standstill_zupt: bool,
@@ -176,6 +185,8 @@ impl Default for FilterConfig {
             slip_threshold_rel: 0.05,
             nhc_std_mps: 0.005,
             nhc_lever_arm_m: [0.0; 3],
+            imu_pitch_misalignment_std_deg: 1.0,
+            imu_yaw_misalignment_std_deg: 0.1,
             standstill_zupt: true,
             standstill_speed_mps: 0.002,
             agm_extra_std_m: 0.0,
@@ -256,6 +267,20 @@ impl FilterConfig {
         }
         if !(self.gate_probability > 0.0 && self.gate_probability < 1.0) {
             return bad("gate_probability", "must be in (0, 1)");
+        }
+        for (name, v) in [
+            (
+                "imu_pitch_misalignment_std_deg",
+                self.imu_pitch_misalignment_std_deg,
+            ),
+            ("imu_yaw_misalignment_std_deg", self.imu_yaw_misalignment_std_deg),
+        ] {
+            if !(v > 0.0 && v <= 10.0) {
+                return bad(
+                    name,
+                    "must be in (0, 10] (1e-6 takes the IMU's x axis for the pipe's)",
+                );
+            }
         }
         if !(self.bend_guard_false_alarm > 0.0 && self.bend_guard_false_alarm < 1.0) {
             return bad("bend_guard_false_alarm", "must be in (0, 1)");

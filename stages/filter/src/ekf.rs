@@ -18,15 +18,13 @@ use crate::bend_guard::{BendGuard, Deflection, DeflectionNoise};
 use crate::chi2::chi2_quantile;
 use crate::config::{FilterConfig, JunctionModel};
 use crate::junction::Phase;
-use crate::model::{
-    coast_matrix, euler_sensitivity, system_matrix, BiasModel, Linearization, NoiseDensities,
-};
+use crate::model::{coast_matrix, system_matrix, BiasModel, Linearization, NoiseDensities};
 use crate::record::{EpochRecord, HiddenTurn, NavSnapshot};
 use crate::state::*;
 use crate::wheel_offsets::WheelOffsets;
 use crate::FilterError;
-use nalgebra::{DMatrix, DVector, Matrix3, Vector3};
-use pignav_core::attitude::{dcm_from_rotation_vector, euler_from_dcm, skew, wrap_pi};
+use nalgebra::{DMatrix, DVector, Matrix2x3, Matrix3, Vector3};
+use pignav_core::attitude::{dcm_from_rotation_vector, skew, wrap_pi};
 use pignav_core::earth;
 use pignav_core::imu::ImuIncrement;
 use pignav_core::runfolder::RunConfig;
@@ -40,6 +38,16 @@ pub enum Standstill {
     Launcher,
     /// The wheels stopped later in the run (`standstill_zupt`), the receiver included.
     Stall,
+}
+
+/// The pipe axis's direction and its error model ([`Ekf::pipe_axis`]).
+pub(crate) struct PipeAxis {
+    pub(crate) pitch_rad: f64,
+    pub(crate) heading_rad: f64,
+    /// ∂(pitch, heading)/∂ψ, est − true.
+    pub(crate) d_att: Matrix2x3<f64>,
+    /// ∂(pitch, heading)/∂(misalignment error), est − true.
+    pub(crate) d_mis: nalgebra::Matrix2<f64>,
 }
 
 /// Accepted / rejected counts of one kind of update.
@@ -294,6 +302,9 @@ pub struct Ekf {
     pub(crate) epoch_motion: MotionAccum,
     pub(crate) odo: OdoState,
     pub(crate) odo_scale: [f64; MAX_FILTER_WHEELS],
+    /// The IMU's misalignment on the pipe axis (rad): pitch and yaw of the axis in the
+    /// body frame ([`MIS`]).
+    pub(crate) misalignment_rad: [f64; 2],
     pub(crate) hold: Option<Hold>,
     pub(crate) pending_segment: Option<u64>,
     pub(crate) last_nav: NavState,
@@ -608,6 +619,8 @@ impl Ekf {
         }
         d[CLONE] = cfg.clone_park_std_deg.to_radians().powi(2);
         d[CLONE + 1] = d[CLONE];
+        d[MIS] = cfg.imu_pitch_misalignment_std_deg.to_radians().powi(2);
+        d[MIS + 1] = cfg.imu_yaw_misalignment_std_deg.to_radians().powi(2);
         let p = Matrix::from_diagonal(&Vector::from_column_slice(&d));
         let cfg_gate = cfg.gate_probability;
         Ok(Self {
@@ -626,6 +639,7 @@ impl Ekf {
             epoch_motion: MotionAccum::default(),
             odo: OdoState::default(),
             odo_scale: [0.0; MAX_FILTER_WHEELS],
+            misalignment_rad: [0.0; 2],
             hold: None,
             pending_segment: None,
             last_nav: *nav0,
@@ -1188,12 +1202,21 @@ impl Ekf {
         }
         let l = Vector3::from(self.cfg.nhc_lever_arm_m);
         let vb = m.mean_body_velocity() + m.mean_rate().cross(&l);
-        let rows: Vec<MeasRow> = [1usize, 2]
+        // Along the pipe axis u = (1, yaw, −pitch) the velocity has no side or vertical
+        // part: g_y = v_y − yaw·v_x = 0, g_z = v_z + pitch·v_x = 0; linearised in the
+        // velocity and attitude errors (body_velocity_row) and in the misalignment's.
+        let [pitch, yaw] = self.misalignment_rad;
+        let hx = Self::body_velocity_row(nav, 0);
+        let rows: Vec<MeasRow> = [(1usize, -yaw, MIS + 1), (2, pitch, MIS)]
             .iter()
-            .map(|&ax| MeasRow {
-                h: Self::body_velocity_row(nav, ax),
-                y: -vb[ax],
-                r: self.cfg.nhc_std_mps.powi(2),
+            .map(|&(ax, k, mis)| {
+                let mut h = Self::body_velocity_row(nav, ax) + hx * k;
+                h[mis] = if ax == 1 { -vb[0] } else { vb[0] };
+                MeasRow {
+                    h,
+                    y: -(vb[ax] + k * vb[0]),
+                    r: self.cfg.nhc_std_mps.powi(2),
+                }
             })
             .collect();
         self.count_recoverable(&mut rep, &rows, |s| &mut s.nhc);
@@ -1573,14 +1596,18 @@ impl Ekf {
             }
             return rep;
         }
-        let (_, pitch, heading) = euler_from_dcm(&nav.c_bn);
-        let he = euler_sensitivity(&nav.c_bn);
+        let axis = self.pipe_axis(&nav.c_bn);
         let r = self.cfg.hold_std_deg.to_radians().powi(2);
-        let y = [hold.pitch_rad - pitch, wrap_pi(hold.heading_rad - heading)];
+        let y = [
+            hold.pitch_rad - axis.pitch_rad,
+            wrap_pi(hold.heading_rad - axis.heading_rad),
+        ];
         let rows: Vec<MeasRow> = (0..2)
             .map(|i| {
                 let mut h = Row::zeros();
-                fill3(&mut h, ATT, &(-he.row(i).into_owned()));
+                fill3(&mut h, ATT, &(-axis.d_att.row(i).into_owned()));
+                h[MIS] = -axis.d_mis[(i, 0)];
+                h[MIS + 1] = -axis.d_mis[(i, 1)];
                 if self.cfg.junction_model == JunctionModel::Clone {
                     h[CLONE + i] = 1.0;
                 }
@@ -1624,7 +1651,8 @@ impl Ekf {
     /// update (the velocity turns with it), and the gyro bias loses what the holds taught
     /// it. C_true = R(−ψ) C_est, so a turn ρ is ψ = −ρ.
     fn undo_hold(&mut self, nav: &NavState, g: &BendGuard, turn: &Deflection) {
-        let rho = turn.axis_correction(&nav.c_bn, &g.now);
+        let u = self.pipe_axis_ned(&nav.c_bn);
+        let rho = turn.axis_correction(&u, &g.now);
         let bias = turn.hold_bias(&g.now);
         let v_turned = dcm_from_rotation_vector(&rho) * nav.v_ned_mps;
         let mut jump = Vector::zeros();
@@ -1640,7 +1668,6 @@ impl Ekf {
         // next holds walked the heading back at 1 mrad/s; booking nothing left the
         // smoothed track 2× worse than this on the slow run.)
         let var = BendGuard::deflection_var(&self.deflection_noise(), &turn.from, nav.t_s);
-        let u = nav.c_bn.column(0).into_owned();
         let across = (Matrix3::identity() - u * u.transpose()) * var;
         for r in 0..3 {
             for c in 0..3 {
@@ -1650,13 +1677,48 @@ impl Ekf {
         }
     }
 
+    /// Pitch and heading (rad) of the pipe axis, u = C (1, yaw, −pitch) with the
+    /// misalignment estimate, and their errors' sensitivities (est − true) to ψ and to
+    /// the misalignment error (true − est, [`MIS`]). The holds hold the pipe's axis: a
+    /// misaligned IMU's own x axis circles it as the tool rolls.
+    pub(crate) fn pipe_axis(&self, c_bn: &Matrix3<f64>) -> PipeAxis {
+        let u_b = self.pipe_axis_body();
+        let (n, u_hat) = (u_b.norm(), u_b.normalize());
+        let u = c_bn * u_hat;
+        let h2 = u.x * u.x + u.y * u.y;
+        // ∂(pitch, heading)/∂u of pitch = −asin(u_z), heading = atan2(u_y, u_x).
+        let j_u = Matrix2x3::new(0.0, 0.0, -1.0 / h2.sqrt(), -u.y / h2, u.x / h2, 0.0);
+        // u_est − u_true = ψ × u − C ∂û_b/∂m δm, with ∂u_b/∂(pitch, yaw) = (0, 0, −1),
+        // (0, 1, 0) and the unit vector's derivative (I − ûûᵀ) ∂u_b / |u_b|.
+        let across = Matrix3::identity() - u_hat * u_hat.transpose();
+        let du_dm = c_bn * across * nalgebra::Matrix3x2::new(0.0, 0.0, 0.0, 1.0, -1.0, 0.0) / n;
+        PipeAxis {
+            pitch_rad: (-u.z).clamp(-1.0, 1.0).asin(),
+            heading_rad: u.y.atan2(u.x),
+            d_att: -(j_u * skew(&u)),
+            d_mis: -(j_u * du_dm),
+        }
+    }
+
+    /// The pipe axis in the body frame, (1, yaw, −pitch) of the misalignment estimate (not
+    /// unit).
+    fn pipe_axis_body(&self) -> Vector3<f64> {
+        let [pitch_m, yaw_m] = self.misalignment_rad;
+        Vector3::new(1.0, yaw_m, -pitch_m)
+    }
+
+    /// The pipe axis in NED (unit) at the attitude `c_bn`.
+    fn pipe_axis_ned(&self, c_bn: &Matrix3<f64>) -> Vector3<f64> {
+        c_bn * self.pipe_axis_body().normalize()
+    }
+
     /// A hold that holds nothing for `bend_guard_probation_s` while its guard watches.
     fn probation_hold(&self, nav: &NavState, segment: u64) -> Hold {
-        let (_, pitch, heading) = euler_from_dcm(&nav.c_bn);
+        let axis = self.pipe_axis(&nav.c_bn);
         Hold {
             segment,
-            pitch_rad: pitch,
-            heading_rad: heading,
+            pitch_rad: axis.pitch_rad,
+            heading_rad: axis.heading_rad,
             guard: Some(self.new_guard(nav)),
             probation_until_t_s: Some(nav.t_s + self.cfg.bend_guard_probation_s),
         }
@@ -1666,7 +1728,7 @@ impl Ekf {
     fn new_guard(&self, nav: &NavState) -> BendGuard {
         BendGuard::start(
             nav.t_s,
-            &nav.c_bn,
+            &self.pipe_axis_ned(&nav.c_bn),
             self.bias_var_across(),
             self.cfg.bend_guard_mark_s,
         )
@@ -1681,6 +1743,7 @@ impl Ekf {
     fn turn_bend_guard(&mut self, nav: &NavState) {
         let m = self.epoch_motion;
         let bias_var = self.bias_var_across();
+        let axis = self.pipe_axis_ned(&nav.c_bn);
         let Some(g) = self.hold.as_mut().and_then(|h| h.guard.as_mut()) else {
             return;
         };
@@ -1690,7 +1753,7 @@ impl Ekf {
         let w_in = earth::earth_rate_ned(nav.lat_rad)
             + earth::transport_rate_ned(nav.lat_rad, nav.h_m, &nav.v_ned_mps);
         let rate_nb = m.mean_rate() - nav.c_bn.tr_mul(&w_in);
-        g.add_epoch(nav.t_s, &nav.c_bn, &rate_nb, m.dt_s, bias_var);
+        g.add_epoch(nav.t_s, &nav.c_bn, &axis, &rate_nb, m.dt_s, bias_var);
     }
 
     /// The correction to feed back now; resets x̂ to zero. Odometer scales and the
@@ -1700,6 +1763,9 @@ impl Ekf {
         let v3 = |at: usize| Vector3::new(x[at], x[at + 1], x[at + 2]);
         for w in 0..MAX_FILTER_WHEELS {
             self.odo_scale[w] += x[ODO + w];
+        }
+        for i in 0..2 {
+            self.misalignment_rad[i] += x[MIS + i];
         }
         if let Some(h) = self.hold.as_mut() {
             if self.cfg.junction_model == JunctionModel::Clone {
@@ -1760,11 +1826,11 @@ impl Ekf {
     /// attitude error into the clone states: x_c = H_e ψ, P ← J P Jᵀ (stochastic cloning,
     /// Roumeliotis & Burdick 2002), and J enters the next interval's Φ.
     fn start_hold(&mut self, nav: &NavState, segment: u64) {
-        let (_, pitch, heading) = euler_from_dcm(&nav.c_bn);
+        let axis = self.pipe_axis(&nav.c_bn);
         self.hold = Some(Hold {
             segment,
-            pitch_rad: pitch,
-            heading_rad: heading,
+            pitch_rad: axis.pitch_rad,
+            heading_rad: axis.heading_rad,
             guard: self.cfg.bend_guard.then(|| self.new_guard(nav)),
             probation_until_t_s: None,
         });
@@ -1772,14 +1838,16 @@ impl Ekf {
         if self.cfg.junction_model != JunctionModel::Clone {
             return;
         }
-        let he = euler_sensitivity(&nav.c_bn);
         let mut j = Matrix::identity();
         for i in 0..2 {
             for c in 0..N {
                 j[(CLONE + i, c)] = 0.0;
             }
             for c in 0..3 {
-                j[(CLONE + i, ATT + c)] = he[(i, c)];
+                j[(CLONE + i, ATT + c)] = axis.d_att[(i, c)];
+            }
+            for c in 0..2 {
+                j[(CLONE + i, MIS + c)] = axis.d_mis[(i, c)];
             }
         }
         self.p = j * self.p * j.transpose();

@@ -26,6 +26,9 @@ pub struct EkfSnapshot {
     epoch_motion: MotionAccum,
     odo: OdoState,
     odo_scale: [f64; MAX_FILTER_WHEELS],
+    /// Absent in older snapshots (whose state had no misalignment).
+    #[serde(default)]
+    misalignment_rad: [f64; 2],
     hold: Option<Hold>,
     pending_segment: Option<u64>,
     last_nav: NavSnapshot,
@@ -79,6 +82,7 @@ impl Ekf {
             epoch_motion: self.epoch_motion,
             odo: self.odo.clone(),
             odo_scale: self.odo_scale,
+            misalignment_rad: self.misalignment_rad,
             hold: self.hold,
             pending_segment: self.pending_segment,
             last_nav: NavSnapshot::from(&self.last_nav),
@@ -122,6 +126,7 @@ impl Ekf {
             epoch_motion: s.epoch_motion,
             odo: s.odo,
             odo_scale: s.odo_scale,
+            misalignment_rad: s.misalignment_rad,
             hold: s.hold,
             pending_segment: s.pending_segment,
             last_nav: s.last_nav.to_nav(),

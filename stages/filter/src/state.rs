@@ -6,8 +6,9 @@ use nalgebra::{SMatrix, SVector};
 
 /// Odometer wheels whose scale factor is in the state.
 pub const MAX_FILTER_WHEELS: usize = 4;
-/// Error-state dimension: 15 INS + wheel scales + 2 clone states (pitch, heading hold).
-pub const N: usize = 15 + MAX_FILTER_WHEELS + 2;
+/// Error-state dimension: 15 INS + wheel scales + 2 clone states (pitch, heading hold) +
+/// 2 IMU-to-pipe misalignment angles.
+pub const N: usize = 15 + MAX_FILTER_WHEELS + 2 + 2;
 
 /// δr NED (m).
 pub const POS: usize = 0;
@@ -23,6 +24,10 @@ pub const BA: usize = 12;
 pub const ODO: usize = 15;
 /// Error of the held (pitch, heading) of the current straight segment (rad), est − true.
 pub const CLONE: usize = 15 + MAX_FILTER_WHEELS;
+/// Residual misalignment of the IMU on the pipe axis (rad), true − estimate: (pitch, yaw)
+/// of the axis in the body frame, which points along (1, yaw, −pitch) to first order. The
+/// non-holonomic constraint holds along the axis, not along the IMU's x.
+pub const MIS: usize = CLONE + 2;
 
 pub type Vector = SVector<f64, N>;
 pub type Matrix = SMatrix<f64, N, N>;

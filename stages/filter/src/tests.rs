@@ -169,6 +169,42 @@ fn euler_sensitivity_matches_finite_differences() {
     }
 }
 
+#[test]
+fn the_pipe_axis_sensitivities_match_finite_differences() {
+    // Misaligned by 0.8° of pitch and −0.5° of yaw: the held axis is not the IMU's x.
+    let c = dcm_from_euler(0.7, 0.4, -2.0);
+    let mut ekf = Ekf::new(FilterConfig::default(), &run_config(), &moving_state()).unwrap();
+    let m = [0.8f64.to_radians(), -0.5f64.to_radians()];
+    ekf.misalignment_rad = m;
+    let a0 = ekf.pipe_axis(&c);
+    // With no misalignment the axis is the IMU's x: the Euler pitch and heading.
+    ekf.misalignment_rad = [0.0; 2];
+    let x = ekf.pipe_axis(&c);
+    let (_, p, h) = euler_from_dcm(&c);
+    assert!((x.pitch_rad - p).abs() < 1e-12 && (x.heading_rad - h).abs() < 1e-12);
+    let he = crate::model::euler_sensitivity(&c);
+    assert!((x.d_att - he).abs().max() < 1e-12);
+    let e = 1e-7;
+    for k in 0..3 {
+        // C_est = R(ψ) C_true: the estimate rotated by ψ, est − true = +ψ.
+        let mut psi = Vector3::zeros();
+        psi[k] = e;
+        ekf.misalignment_rad = m;
+        let a1 = ekf.pipe_axis(&(pignav_core::attitude::dcm_from_rotation_vector(&psi) * c));
+        assert!(((a1.pitch_rad - a0.pitch_rad) / e - a0.d_att[(0, k)]).abs() < 1e-5);
+        assert!(((a1.heading_rad - a0.heading_rad) / e - a0.d_att[(1, k)]).abs() < 1e-5);
+    }
+    for k in 0..2 {
+        // The misalignment error is true − est: a truth further by δ is an estimate δ short.
+        let mut truth = m;
+        truth[k] += e;
+        ekf.misalignment_rad = truth;
+        let at = ekf.pipe_axis(&c);
+        assert!(((a0.pitch_rad - at.pitch_rad) / e - a0.d_mis[(0, k)]).abs() < 1e-5);
+        assert!(((a0.heading_rad - at.heading_rad) / e - a0.d_mis[(1, k)]).abs() < 1e-5);
+    }
+}
+
 /// Runs predict over `secs` with a frozen nominal state (for update-only tests).
 fn idle(ekf: &mut Ekf, nav: &mut NavState, secs: f64) {
     let dt = 0.01;
@@ -489,10 +525,14 @@ fn hold_run(model: JunctionModel) -> (f64, f64) {
         if sigma_start.is_none() {
             sigma_start = Some(ekf.covariance()[(ATT + 2, ATT + 2)].sqrt());
             if model == JunctionModel::Clone {
-                // The clone copies the heading error exactly: equal variance, correlation 1.
+                // The clone copies the held axis's heading error exactly: level and north,
+                // the IMU's heading error ψ_z less the yaw misalignment's error (true − est),
+                // x_c = ψ_z − δm_yaw.
                 let p = ekf.covariance();
-                assert!((p[(CLONE + 1, CLONE + 1)] - p[(ATT + 2, ATT + 2)]).abs() < 1e-15);
-                assert!((p[(CLONE + 1, ATT + 2)] - p[(ATT + 2, ATT + 2)]).abs() < 1e-15);
+                let (h, m) = (ATT + 2, MIS + 1);
+                let var = p[(h, h)] + p[(m, m)] - 2.0 * p[(h, m)];
+                assert!((p[(CLONE + 1, CLONE + 1)] - var).abs() < 1e-15);
+                assert!((p[(CLONE + 1, h)] - (p[(h, h)] - p[(m, h)])).abs() < 1e-15);
             }
         }
     }
