@@ -477,25 +477,6 @@ fn an_imu_dropout_over_a_factory_bend_is_found_at_the_next_agm() {
     );
 }
 
-/// `pignav score`'s horizontal `stat` of solution `sol` (score.json).
-fn scored_horizontal(out: &Path, truth: &Path, sol: &str, stat: &str) -> f64 {
-    let score = std::process::Command::new(PIGNAV)
-        .args(["--quiet", "score", "--out"])
-        .arg(out)
-        .arg("--truth")
-        .arg(truth)
-        .output()
-        .unwrap();
-    assert!(
-        score.status.success(),
-        "{}",
-        String::from_utf8_lossy(&score.stderr)
-    );
-    let json: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("score.json")).unwrap()).unwrap();
-    json[sol]["horizontal"][stat].as_f64().unwrap()
-}
-
 #[test]
 fn a_run_toml_that_overstates_the_launcher_time_is_cut_where_the_wheels_turn() {
     // The recorder says 45 s in the launcher; the PIG left after 30. Levelling over the

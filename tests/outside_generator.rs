@@ -354,25 +354,6 @@ fn write_run(dir: &Path, form: Form, imu_hz: f64, mount: Mount) -> PathBuf {
     run
 }
 
-/// `pignav score`'s horizontal `stat` of `sol`.
-fn scored(out: &Path, truth: &Path, sol: &str, stat: &str) -> f64 {
-    let score = std::process::Command::new(PIGNAV)
-        .args(["--quiet", "score", "--out"])
-        .arg(out)
-        .arg("--truth")
-        .arg(truth)
-        .output()
-        .unwrap();
-    assert!(
-        score.status.success(),
-        "{}",
-        String::from_utf8_lossy(&score.stderr)
-    );
-    let json: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("score.json")).unwrap()).unwrap();
-    json[sol]["horizontal"][stat].as_f64().unwrap()
-}
-
 #[test]
 fn exact_sensors_from_an_outside_generator_give_millimetres() {
     // With exact sensors what is left is numerical: the generator's 1 ms steps and the
@@ -395,8 +376,8 @@ fn exact_sensors_from_an_outside_generator_give_millimetres() {
         run_ok(&run, &out, "threads", &["--quiet"], LIMIT);
         let c = counters(&out);
         assert_eq!(counter(&c, "filter", "references_unapplied"), 0);
-        let forward = scored(&out, &run, "trajectory", "max");
-        let smoothed = scored(&out, &run, "smoothed", "max");
+        let forward = scored_horizontal(&out, &run, "trajectory", "max");
+        let smoothed = scored_horizontal(&out, &run, "smoothed", "max");
         println!("{hz} Hz: forward max {forward:.4} m, smoothed max {smoothed:.4} m");
         assert!(forward < forward_max, "{hz} Hz: forward max {forward} m");
         assert!(smoothed < smoothed_max, "{hz} Hz: smoothed max {smoothed} m");
@@ -418,7 +399,7 @@ fn an_imu_turned_on_its_mount_is_found_and_the_pipe_axis_held() {
     let run = write_run(&base, Form::Increments, 100.0, mount);
     let out = run.with_extension("mounted.out");
     run_ok(&run, &out, "threads", &["--quiet"], LIMIT);
-    let smoothed = scored(&out, &run, "smoothed", "max");
+    let smoothed = scored_horizontal(&out, &run, "smoothed", "max");
     println!("mounted 0.5° / −0.4°: smoothed max {smoothed:.4} m");
     // Exact sensors: what is left is the estimate's convergence, a few mm when written.
     assert!(smoothed < 0.02, "smoothed max {smoothed} m");

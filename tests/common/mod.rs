@@ -374,3 +374,22 @@ pub fn run_metadata(mcap_path: &Path) -> BTreeMap<String, String> {
         .expect("run metadata");
     mcap::read::metadata(&buf, index).unwrap().metadata
 }
+
+/// `pignav score`'s horizontal `stat` of solution `sol` (score.json).
+pub fn scored_horizontal(out: &Path, truth: &Path, sol: &str, stat: &str) -> f64 {
+    let score = std::process::Command::new(PIGNAV)
+        .args(["--quiet", "score", "--out"])
+        .arg(out)
+        .arg("--truth")
+        .arg(truth)
+        .output()
+        .unwrap();
+    assert!(
+        score.status.success(),
+        "{}",
+        String::from_utf8_lossy(&score.stderr)
+    );
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("score.json")).unwrap()).unwrap();
+    json[sol]["horizontal"][stat].as_f64().unwrap()
+}

@@ -264,30 +264,15 @@ mod tests {
     #[test]
     fn the_bias_the_holds_taught_in_a_window_is_put_back_into_its_rate() {
         let c = Matrix3::identity();
-        let mut g = BendGuard::start(0.0, &c.column(0).into_owned(), 0.0, 1.0);
-        for k in 1..=10 {
-            g.add_epoch(
-                k as f64 * 0.1,
-                &c,
-                &c.column(0).into_owned(),
-                &Vector3::zeros(),
-                0.1,
-                0.0,
-            );
-        }
+        let axis = c.column(0).into_owned();
+        let mut g = BendGuard::start(0.0, &axis, 0.0, 1.0);
+        let still =
+            |g: &mut BendGuard, k: usize| g.add_epoch(k as f64 * 0.1, &c, &axis, &Vector3::zeros(), 0.1, 0.0);
+        (1..=10).for_each(|k| still(&mut g, k));
         // From t = 1 s the holds taught the bias 0.5 mrad/s about body z; the compensated
         // rate then reads zero, but a window's start bias sees the turn.
         g.add_hold_correction(&Vector3::zeros(), &Vector3::new(0.0, 0.0, 5e-4));
-        for k in 11..=30 {
-            g.add_epoch(
-                k as f64 * 0.1,
-                &c,
-                &c.column(0).into_owned(),
-                &Vector3::zeros(),
-                0.1,
-                0.0,
-            );
-        }
+        (11..=30).for_each(|k| still(&mut g, k));
         let from_start = g.rotation_since(&g.marks[0]);
         assert!((from_start.z - 1e-3).abs() < 1e-12, "{from_start}");
         // The mark at 2 s has the taught bias already: nothing turned since.
