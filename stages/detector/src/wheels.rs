@@ -48,6 +48,8 @@ pub fn median_distance(d: &[f64]) -> f64 {
 pub struct WheelTravel {
     /// Readings at the start of the current judging window.
     window_start: Vec<f64>,
+    /// Each wheel's travel over the window (scratch).
+    travel: Vec<f64>,
     /// Wheels left out of the median.
     stalled: Vec<bool>,
     /// Added to the median of the turning wheels so the distance does not jump when the
@@ -93,17 +95,16 @@ impl WheelTravel {
     /// Closes the judging window once the wheels' median travel has reached
     /// [`STALL_WINDOW_M`]; true when a wheel changed sides.
     fn judge(&mut self, d: &[f64]) -> bool {
-        let travel: Vec<f64> = d
-            .iter()
-            .zip(&self.window_start)
-            .map(|(x, x0)| (x - x0).abs())
-            .collect();
-        let median = median_distance(&travel);
+        // A kept buffer: this runs for every odometer row.
+        self.travel.clear();
+        self.travel
+            .extend(d.iter().zip(&self.window_start).map(|(x, x0)| (x - x0).abs()));
+        let median = median_distance(&self.travel);
         if median < STALL_WINDOW_M {
             return false;
         }
         let mut changed = false;
-        for (i, t) in travel.iter().enumerate() {
+        for (i, t) in self.travel.iter().enumerate() {
             let stalled = *t < STALLED_FRACTION * median;
             if stalled && !self.stalled[i] {
                 self.stalls += 1;
