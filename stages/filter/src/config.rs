@@ -76,9 +76,8 @@ pub struct FilterConfig {
     /// IMU's x axis for the pipe's in that plane.
     pub imu_pitch_misalignment_std_deg: f64,
     /// The same in yaw. Only speed changes and the holds of a rolling tool tell it from a
-    /// heading error, so its prior is small: 1° cost the corridor's forward clone solution
-    /// 0.108 → 0.154 m of landmark mean, 0.1° costs 0.108 → 0.115 m and still finds a 1°
-    /// yaw (docs/ACCURACY.md, session 15).
+    /// heading error; the launch heading's σ is put on the axis (`Ekf::launch_axis_prior`),
+    /// so a wide prior costs nothing where the IMU is aligned (docs/ACCURACY.md, session 16).
     pub imu_yaw_misalignment_std_deg: f64,
     /// Zero-velocity/zero-rate updates whenever every wheel stood still over the epoch
     /// (a stalled PIG), not only in the launcher.
@@ -186,7 +185,7 @@ impl Default for FilterConfig {
             nhc_std_mps: 0.005,
             nhc_lever_arm_m: [0.0; 3],
             imu_pitch_misalignment_std_deg: 1.0,
-            imu_yaw_misalignment_std_deg: 0.1,
+            imu_yaw_misalignment_std_deg: 1.0,
             standstill_zupt: true,
             standstill_speed_mps: 0.002,
             agm_extra_std_m: 0.0,

@@ -613,6 +613,7 @@ impl Ekf {
         }
         d[ATT] = tilt;
         d[ATT + 1] = tilt;
+        // Until `launch_axis_prior` puts the surveyed σ on the pipe axis.
         d[ATT + 2] = run.start.heading_std.to_radians().powi(2);
         for w in 0..MAX_FILTER_WHEELS {
             d[ODO + w] = run.odometer.scale_std.powi(2);
@@ -623,7 +624,7 @@ impl Ekf {
         d[MIS + 1] = cfg.imu_yaw_misalignment_std_deg.to_radians().powi(2);
         let p = Matrix::from_diagonal(&Vector::from_column_slice(&d));
         let cfg_gate = cfg.gate_probability;
-        Ok(Self {
+        let mut ekf = Self {
             gyro_arw: imu.gyro_arw_rad_per_sqrt_s(),
             odo_noise_std_m: run.odometer.noise_std,
             next_epoch_t_s: nav0.t_s + cfg.epoch_s,
@@ -654,7 +655,40 @@ impl Ekf {
             pending_gaps: Vec::new(),
             hidden_turn: None,
             history_scale: 1.0,
-        })
+        };
+        ekf.launch_axis_prior(nav0, run.start.heading_std.to_radians());
+        Ok(ekf)
+    }
+
+    /// run.toml's launch heading is the surveyed direction of the first pipe segment, the
+    /// pipe's axis, not the IMU's x: its σ belongs to the axis heading, which is the IMU
+    /// heading plus the yaw misalignment. With the two independent, the axis would start
+    /// √(σ_h² + σ_mis²) uncertain. So ψ_z is drawn as the value that makes the axis heading
+    /// error e_h = a·ψ + m·δm (`pipe_axis`) independent of tilt and misalignment, with
+    /// σ(e_h) = `heading_std_rad`: P ← T D Tᵀ over (ψ, δm), T the identity but for ψ_z.
+    fn launch_axis_prior(&mut self, nav0: &NavState, heading_std_rad: f64) {
+        let axis = self.pipe_axis(&nav0.c_bn);
+        let (a, m) = (axis.d_att.row(1), axis.d_mis.row(1));
+        if a[2].abs() < 1e-3 {
+            return; // a launcher pointing straight up or down has no heading to survey
+        }
+        let idx = [ATT, ATT + 1, ATT + 2, MIS, MIS + 1];
+        let mut d = nalgebra::Vector5::from_iterator(idx.iter().map(|&i| self.p[(i, i)]));
+        d[2] = heading_std_rad.powi(2);
+        // ψ_z = (e_h − a₀ψ_x − a₁ψ_y − m₀δm_p − m₁δm_y) / a₂
+        let mut t = nalgebra::Matrix5::identity();
+        t[(2, 0)] = -a[0] / a[2];
+        t[(2, 1)] = -a[1] / a[2];
+        t[(2, 2)] = 1.0 / a[2];
+        t[(2, 3)] = -m[0] / a[2];
+        t[(2, 4)] = -m[1] / a[2];
+        let block = t * nalgebra::Matrix5::from_diagonal(&d) * t.transpose();
+        for (r, &i) in idx.iter().enumerate() {
+            for (c, &j) in idx.iter().enumerate() {
+                self.p[(i, j)] = block[(r, c)];
+            }
+        }
+        self.p_pred = self.p;
     }
 
     pub fn config(&self) -> &FilterConfig {

@@ -205,6 +205,51 @@ fn the_pipe_axis_sensitivities_match_finite_differences() {
     }
 }
 
+/// The row e_h of the pipe axis's heading error (est − true) in the error state.
+fn axis_heading_row(ekf: &Ekf, nav: &NavState) -> Row {
+    let axis = ekf.pipe_axis(&nav.c_bn);
+    let mut e_h = Row::zeros();
+    for k in 0..3 {
+        e_h[ATT + k] = axis.d_att[(1, k)];
+    }
+    e_h[MIS] = axis.d_mis[(1, 0)];
+    e_h[MIS + 1] = axis.d_mis[(1, 1)];
+    e_h
+}
+
+#[test]
+fn the_surveyed_launch_heading_is_the_pipe_axis_s_whatever_the_misalignment_prior() {
+    // run.toml's heading_std (0.5°) is the first segment's direction: the axis heading
+    // error e_h = a·ψ + m·δm must carry exactly that σ, and not depend on the
+    // misalignment or tilt (independent draws), for any misalignment prior.
+    for yaw_std_deg in [0.1, 1.0, 5.0] {
+        let cfg = FilterConfig {
+            imu_yaw_misalignment_std_deg: yaw_std_deg,
+            ..FilterConfig::default()
+        };
+        let nav = moving_state();
+        let ekf = Ekf::new(cfg, &run_config(), &nav).unwrap();
+        let e_h = axis_heading_row(&ekf, &nav);
+        let p = ekf.covariance();
+        let var = (e_h * p * e_h.transpose())[0];
+        assert!(
+            (var.sqrt().to_degrees() - 0.5).abs() < 1e-9,
+            "σ(e_h) {}°",
+            var.sqrt().to_degrees()
+        );
+        let cov = e_h * p;
+        for i in [ATT, ATT + 1, MIS, MIS + 1] {
+            assert!(
+                cov[i].abs() < 1e-15 * p[(i, i)].sqrt().max(1.0),
+                "cov(e_h, {i}) {}",
+                cov[i]
+            );
+        }
+        let mis_std = p[(MIS + 1, MIS + 1)].sqrt().to_degrees();
+        assert!((mis_std - yaw_std_deg).abs() < 1e-9);
+    }
+}
+
 /// Runs predict over `secs` with a frozen nominal state (for update-only tests).
 fn idle(ekf: &mut Ekf, nav: &mut NavState, secs: f64) {
     let dt = 0.01;
@@ -507,7 +552,8 @@ fn between_two_disagreeing_wheels_the_ins_picks_the_one_that_rolls() {
     assert!((fast.1 - 1.0).abs() < 0.01, "{}", fast.1);
 }
 
-/// Runs a straight segment with holds; returns (heading σ at hold start, at the end).
+/// Runs a straight segment with holds; returns (the pipe axis's heading σ at hold start,
+/// at the end).
 fn hold_run(model: JunctionModel) -> (f64, f64) {
     let mut nav = level_north(1.0);
     let cfg = FilterConfig {
@@ -523,7 +569,7 @@ fn hold_run(model: JunctionModel) -> (f64, f64) {
         nav = nav.corrected(&c);
         ekf.close_epoch(&nav);
         if sigma_start.is_none() {
-            sigma_start = Some(ekf.covariance()[(ATT + 2, ATT + 2)].sqrt());
+            sigma_start = Some(axis_heading_std(&ekf, &nav));
             if model == JunctionModel::Clone {
                 // The clone copies the held axis's heading error exactly: level and north,
                 // the IMU's heading error ψ_z less the yaw misalignment's error (true − est),
@@ -538,7 +584,12 @@ fn hold_run(model: JunctionModel) -> (f64, f64) {
     }
     assert_eq!(ekf.stats().segments_started, 1);
     assert_eq!(ekf.stats().hold.accepted, 999);
-    (sigma_start.unwrap(), ekf.covariance()[(ATT + 2, ATT + 2)].sqrt())
+    (sigma_start.unwrap(), axis_heading_std(&ekf, &nav))
+}
+
+fn axis_heading_std(ekf: &Ekf, nav: &NavState) -> f64 {
+    let e_h = axis_heading_row(ekf, nav);
+    (e_h * ekf.covariance() * e_h.transpose())[0].sqrt()
 }
 
 #[test]
