@@ -744,7 +744,18 @@ fn a_tool_that_rolls_while_its_wheels_stand_still_keeps_its_roll() {
         // The gyros' own error over 9 s (ARW, bias) is millidegrees; the test allows 0.2°.
         assert!(err.abs() < 0.2, "{sol}: roll {err:+.3}° off at the end");
     }
-    assert_eq!(counter(&counters(&threads), "filter", "lockout_recoveries"), 0);
+    let c = counters(&threads);
+    assert_eq!(counter(&c, "filter", "lockout_recoveries"), 0);
+    // A standstill at every epoch from one after the arrival until the look-ahead
+    // (0.3 s) runs past the last odometer row: 0.1 s epochs, ± one at either end.
+    let t_last = numeric_rows(&run, "odometer.csv").last().unwrap()[0];
+    let expected = (t_last - 0.3 - (t_roll - 1.0)) / 0.1;
+    let stall = counter(&c, "filter", "stall_epochs") as f64;
+    println!("{stall} stall epochs, {expected:.1} expected");
+    assert!(
+        (stall - expected).abs() <= 2.0,
+        "{stall} stall epochs, {expected:.1} expected"
+    );
 }
 
 #[test]

@@ -366,10 +366,13 @@ fn exact_sensors_from_an_outside_generator_give_millimetres() {
     let base = std::env::var_os("OUTSIDE_GENERATOR_DIR").map_or(dir.path().to_path_buf(), PathBuf::from);
     // Bounds (m), forward and smoothed max: when written 0.0040 / 0.0012 for the
     // increments (0.049 / 0.0050 with the end velocity), 0.0150 / 0.0013 for the rates;
-    // with the misalignment states (commit 24343aa) 0.0060 / 0.0012 and 0.0218 / 0.0013.
+    // with the misalignment states (commit 24343aa) 0.0060 / 0.0012 and 0.0218 / 0.0013;
+    // since the standstill test looks ahead (session 16) 0.0031 / 0.0012 and 0.0035 /
+    // 0.0013: zero-velocity updates while the tool crept out of the launcher slower than
+    // the threshold had held the INS back, read as a wheel scale error.
     for (form, hz, forward_max, smoothed_max) in [
-        (Form::Increments, 100.0, 0.015, 0.003),
-        (Form::Rates, 200.0, 0.03, 0.003),
+        (Form::Increments, 100.0, 0.008, 0.003),
+        (Form::Rates, 200.0, 0.008, 0.003),
     ] {
         let run = write_run(&base, form, hz, Mount::ALIGNED);
         let out = run.with_extension("out");

@@ -256,6 +256,7 @@ impl StageLogic for FilterStage {
             ("references_unapplied".into(), self.references_unapplied),
             ("launcher_period_cut".into(), self.launcher_period_cut),
             ("imu_gaps_inflated".into(), s.imu_gaps),
+            ("stall_epochs".into(), s.stall_epochs),
             (
                 "wheel_offset_intervals_refused".into(),
                 self.filter.ekf().map_or(0, |e| e.wheel_offsets().refused),

@@ -84,6 +84,10 @@ pub struct FilterConfig {
     pub standstill_zupt: bool,
     /// A wheel "stands still" when it moved less than this speed × epoch (m/s).
     pub standstill_speed_mps: f64,
+    /// How far past an epoch (s) the wheels must still stand for its standstill updates:
+    /// a PIG that starts to creep gets none while it is slower than the threshold. The
+    /// online filter waits for the odometer this far ahead; `hold_margin_s` waits as long.
+    pub standstill_lookahead_s: f64,
     // --- AGMs ---
     /// Extra 1σ (m) added to run.toml [agm] position_std (marker timing, pass geometry).
     pub agm_extra_std_m: f64,
@@ -188,6 +192,7 @@ impl Default for FilterConfig {
             imu_yaw_misalignment_std_deg: 1.0,
             standstill_zupt: true,
             standstill_speed_mps: 0.002,
+            standstill_lookahead_s: 0.3,
             agm_extra_std_m: 0.0,
             reference_inflation_max: 100.0,
             imu_gap_hidden_turn_max_deg: 90.0,
@@ -280,6 +285,12 @@ impl FilterConfig {
                     "must be in (0, 10] (1e-6 takes the IMU's x axis for the pipe's)",
                 );
             }
+        }
+        if !(self.standstill_lookahead_s.is_finite() && (0.0..=10.0).contains(&self.standstill_lookahead_s)) {
+            return bad(
+                "standstill_lookahead_s",
+                &format!("must be in [0, 10] s, got {}", self.standstill_lookahead_s),
+            );
         }
         if !(self.bend_guard_false_alarm > 0.0 && self.bend_guard_false_alarm < 1.0) {
             return bad("bend_guard_false_alarm", "must be in (0, 1)");

@@ -101,6 +101,10 @@ pub struct FilterStats {
     /// Levelling updates in the window after an IMU gap ([`Ekf::update_level`]).
     #[serde(default)]
     pub level: UpdateCount,
+    /// Epochs given zero-velocity and zero-rate updates at a stall (wheels standing still
+    /// outside the launcher, [`Standstill::Stall`]).
+    #[serde(default)]
+    pub stall_epochs: u64,
 }
 
 /// The outcome of one update call.
@@ -988,6 +992,9 @@ impl Ekf {
     /// bias the turn and stop the attitude turning with the tool.
     pub fn update_static(&mut self, nav: &NavState, at: Standstill) -> UpdateReport {
         self.note_update_time();
+        if at == Standstill::Stall {
+            self.stats.stall_epochs += 1;
+        }
         let mut rep = UpdateReport::none();
         let mut rows = Vec::with_capacity(3);
         for i in 0..3 {

@@ -67,6 +67,49 @@ pub fn epoch_wheels(a: &OdometerRecord, b: Option<&OdometerRecord>, t_s: f64, ep
     }
 }
 
+/// The wheel distances at `t_s` for the standstill test's look-ahead, from samples in time
+/// order that hold every sample up to the first after `t_s`: a sample at `t_s`, or the
+/// interpolation between the two that bracket it when they are at most `epoch_s` apart.
+/// `None` across a gap or after the stream's last sample: the test then cannot see ahead.
+pub fn distances_ahead<'a>(
+    samples: impl IntoIterator<Item = &'a OdometerRecord>,
+    t_s: f64,
+    epoch_s: f64,
+) -> Option<[f64; MAX_WHEELS]> {
+    let mut before: Option<&OdometerRecord> = None;
+    for s in samples {
+        if s.t == t_s {
+            // Whatever follows: the online driver may not have it yet.
+            return Some(s.d);
+        }
+        if s.t > t_s {
+            let a = before?;
+            return (s.t - a.t <= epoch_s + GAP_SLACK_S).then(|| interpolate(a, s, t_s));
+        }
+        before = Some(s);
+    }
+    None
+}
+
+/// A standstill at an epoch: every wheel moved less than `threshold_m` from the epoch
+/// before (`before`) to this one (`now`) and on to the look-ahead (`ahead`). A PIG that
+/// starts to creep within the look-ahead is moving: at 2 mm/s the wheels move under a
+/// 0.2 mm threshold per epoch, and zero-velocity updates there held the INS back by
+/// 0.3 mm/s, which the filter then took for a wheel scale error of 1e-4 (docs/ACCURACY.md,
+/// session 16). Both drivers decide here, so they agree.
+pub fn stood_still(
+    before: Option<[f64; MAX_WHEELS]>,
+    now: Option<[f64; MAX_WHEELS]>,
+    ahead: Option<[f64; MAX_WHEELS]>,
+    wheels: usize,
+    threshold_m: f64,
+) -> bool {
+    let (Some(b), Some(n), Some(a)) = (before, now, ahead) else {
+        return false;
+    };
+    (0..wheels).all(|i| (n[i] - b[i]).abs() < threshold_m && (a[i] - b[i]).abs() < threshold_m)
+}
+
 /// Rounding slack of the spacing tests. The online driver proves a gap only when it knows
 /// there is no sample before `t_s + epoch_s + GAP_SLACK_S`.
 pub const GAP_SLACK_S: f64 = 1e-9;
@@ -97,6 +140,55 @@ mod tests {
         let (d, fix) = epoch_wheels(&a, Some(&b), 39.95, 0.1);
         assert!(d.is_some_and(|d| (d[0] - 5.03993).abs() < 1e-5));
         assert_eq!(fix, WheelFix { t_s: 10.0, d: a.d });
+    }
+
+    #[test]
+    fn the_look_ahead_interpolates_a_dense_stream_and_sees_nothing_across_a_gap() {
+        let s = [rec(10.0, 5.0), rec(10.02, 5.02), rec(10.5, 5.5)];
+        let d = distances_ahead(&s, 10.01, 0.1).unwrap();
+        assert!((d[0] - 5.01).abs() < 1e-12 && (d[1] - 10.02).abs() < 1e-12);
+        assert_eq!(
+            distances_ahead(&s, 10.02, 0.1),
+            Some(s[1].d),
+            "a sample at the time"
+        );
+        assert_eq!(distances_ahead(&s, 10.3, 0.1), None, "0.48 s between samples");
+        assert_eq!(distances_ahead(&s, 10.6, 0.1), None, "after the last sample");
+        assert_eq!(distances_ahead(&s, 9.9, 0.1), None, "before the first");
+    }
+
+    #[test]
+    fn a_wheel_that_starts_to_turn_within_the_look_ahead_is_no_standstill() {
+        let d = |x: f64| {
+            let mut d = [0.0; MAX_WHEELS];
+            d[0] = x;
+            d[1] = x;
+            d
+        };
+        let thr = 0.0002;
+        // Still over the epoch and the look-ahead.
+        assert!(stood_still(
+            Some(d(1.0)),
+            Some(d(1.0001)),
+            Some(d(1.00015)),
+            2,
+            thr
+        ));
+        // Still over the epoch, 0.25 mm by the end of the look-ahead: creeping.
+        assert!(!stood_still(
+            Some(d(1.0)),
+            Some(d(1.0001)),
+            Some(d(1.00025)),
+            2,
+            thr
+        ));
+        // Nothing to look ahead to: no standstill is claimed.
+        assert!(!stood_still(Some(d(1.0)), Some(d(1.0)), None, 2, thr));
+        assert!(!stood_still(None, Some(d(1.0)), Some(d(1.0)), 2, thr));
+        // One wheel of two turning is enough.
+        let mut a = d(1.0);
+        a[1] = 1.001;
+        assert!(!stood_still(Some(d(1.0)), Some(d(1.0)), Some(a), 2, thr));
     }
 
     #[test]

@@ -9,13 +9,14 @@
 
 use crate::ekf::{Ekf, FilterStats, Standstill};
 use crate::junction::{JunctionSpan, SegmentTracker};
-use crate::odometer::{epoch_wheels, EpochWheels};
+use crate::odometer::{distances_ahead, epoch_wheels, stood_still, EpochWheels};
 use crate::record::EpochRecord;
 use crate::{FilterConfig, FilterError};
 use nalgebra::Vector3;
 use pignav_core::imu::IncrementBuilder;
 use pignav_core::runfolder::{OdometerReader, OdometerRecord, RunFolder, TrajectoryRow, MAX_WHEELS};
 use pignav_mechanization::{StaticAlignment, StepStats, Strapdown, StrapdownConfig};
+use std::collections::VecDeque;
 
 /// One forward epoch as the driver hands it out.
 #[derive(Debug)]
@@ -76,8 +77,9 @@ pub fn run_offline(
 /// Linear interpolation of the cumulative wheel distances at a time.
 struct OdoInterp {
     reader: OdometerReader,
-    prev: Option<OdometerRecord>,
-    next: Option<OdometerRecord>,
+    /// From the last sample at or before the latest epoch on, read up to the first one
+    /// after the epoch's look-ahead.
+    samples: VecDeque<OdometerRecord>,
     done: bool,
 }
 
@@ -85,33 +87,35 @@ impl OdoInterp {
     fn new(reader: OdometerReader) -> Self {
         Self {
             reader,
-            prev: None,
-            next: None,
+            samples: VecDeque::new(),
             done: false,
         }
     }
 
-    /// What the epoch at `t_s` knows of the wheels ([`epoch_wheels`]); `None` before the
-    /// first sample.
-    fn at(&mut self, t_s: f64, epoch_s: f64) -> Result<Option<EpochWheels>, FilterError> {
-        // Read until the next sample lies after t_s: prev is then the last at or before.
-        while !self.done && self.next.is_none_or(|n| n.t <= t_s) {
+    /// What the epoch at `t_s` knows of the wheels ([`epoch_wheels`]; `None` before the
+    /// first sample) and their distances `lookahead_s` later ([`distances_ahead`]).
+    fn at(&mut self, t_s: f64, epoch_s: f64, lookahead_s: f64) -> Result<Option<EpochView>, FilterError> {
+        let t_ahead = t_s + lookahead_s;
+        while !self.done && self.samples.back().is_none_or(|n| n.t <= t_ahead) {
             match self.reader.next() {
-                Some(r) => {
-                    self.prev = self.next.take();
-                    self.next = Some(r?);
-                }
+                Some(r) => self.samples.push_back(r?),
                 None => self.done = true,
             }
         }
-        Ok(match (self.prev, self.next) {
-            // The stream ended at or before t_s.
-            (_, Some(n)) if n.t <= t_s => Some(epoch_wheels(&n, None, t_s, epoch_s)),
-            (Some(a), Some(b)) => Some(epoch_wheels(&a, Some(&b), t_s, epoch_s)),
-            _ => None,
-        })
+        while self.samples.len() > 1 && self.samples[1].t <= t_s {
+            self.samples.pop_front();
+        }
+        let Some(a) = self.samples.front().filter(|a| a.t <= t_s) else {
+            return Ok(None);
+        };
+        let b = self.samples.get(1);
+        let ahead = distances_ahead(&self.samples, t_ahead, epoch_s);
+        Ok(Some((epoch_wheels(a, b, t_s, epoch_s), ahead)))
     }
 }
+
+/// An epoch's wheels and their distances at its look-ahead.
+type EpochView = (EpochWheels, Option<[f64; MAX_WHEELS]>);
 
 /// Time of the last odometer sample (the receiver arrival when [end] t is omitted).
 fn last_odometer_t(run: &RunFolder) -> Result<Option<f64>, FilterError> {
@@ -201,14 +205,11 @@ pub fn run_offline_streaming(
         let nav = *sd.state();
         let t = nav.t_s;
         let mut reference = false;
-        let fix = odo.at(t, cfg.epoch_s)?;
+        let view = odo.at(t, cfg.epoch_s, cfg.standstill_lookahead_s)?;
+        let fix = view.map(|(w, _)| w);
         let d = fix.and_then(|(d, _)| d);
-        let standstill = match (d, prev_d) {
-            (Some(a), Some(b)) => {
-                (0..wheels).all(|i| (a[i] - b[i]).abs() < cfg.standstill_speed_mps * cfg.epoch_s)
-            }
-            _ => false,
-        };
+        let ahead = view.and_then(|(_, a)| a);
+        let standstill = stood_still(prev_d, d, ahead, wheels, cfg.standstill_speed_mps * cfg.epoch_s);
         prev_d = d;
         if t <= t_static_end {
             ekf.update_static(&nav, Standstill::Launcher);

@@ -22,7 +22,7 @@
 
 use crate::ekf::{Ekf, Standstill};
 use crate::junction::{JunctionSpan, Phase, SegmentTracker};
-use crate::odometer::{epoch_wheels, EpochWheels, GAP_SLACK_S};
+use crate::odometer::{distances_ahead, epoch_wheels, stood_still, EpochWheels, GAP_SLACK_S};
 use crate::record::EpochRecord;
 use crate::state::{Vector, ATT, BA, BG, POS, VEL};
 use crate::{FilterConfig, FilterError};
@@ -332,9 +332,12 @@ impl OnlineFilter {
     /// makes it independent of how far the detector happened to be (which depended on the
     /// message batch size).
     fn ready(&self, t_s: f64) -> bool {
+        // The odometer up to the standstill look-ahead: every sample up to the first after
+        // it is in, or none follows it within an epoch.
+        let t_ahead = t_s + self.cfg.standstill_lookahead_s;
         self.finished_inputs
             || (t_s + self.cfg.hold_margin_s <= self.junction_watermark_s
-                && (t_s <= self.odometer_frontier_s || self.odometer_gap_proven(t_s)))
+                && (t_ahead <= self.odometer_frontier_s || self.odometer_gap_proven(t_ahead)))
     }
 
     fn drain(&mut self, out: &mut Vec<FilterOutput>) -> Result<(), FilterError> {
@@ -478,12 +481,14 @@ impl OnlineFilter {
         };
         let cfg = self.cfg.clone();
         let wheels = self.wheels;
-        let standstill = match (d, self.prev_wheels) {
-            (Some(a), Some(b)) => {
-                (0..wheels).all(|i| (a[i] - b[i]).abs() < cfg.standstill_speed_mps * cfg.epoch_s)
-            }
-            _ => false,
-        };
+        let ahead = distances_ahead(&self.odometer, t + cfg.standstill_lookahead_s, cfg.epoch_s);
+        let standstill = stood_still(
+            self.prev_wheels,
+            d,
+            ahead,
+            wheels,
+            cfg.standstill_speed_mps * cfg.epoch_s,
+        );
         self.prev_wheels = d;
         let t_static_end = self.timing.t_first_s + self.run.start.static_s;
         let Some(ekf) = self.ekf.as_mut() else {
