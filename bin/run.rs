@@ -89,10 +89,13 @@ fn feedback_delay(topo: &Topology) -> u64 {
 
 /// The smallest feedback delay that cannot deadlock: the mechanization at epoch E waits
 /// for the filter's correction of E − D, the filter handles an epoch once the detector
-/// has classified `hold_margin_s` past it, and the detector may lag the mechanization by
-/// up to `max_latency_s`; so D ≥ 1 + (hold_margin_s + max_latency_s) / epoch_s.
+/// has classified `hold_margin_s` past it (the detector may lag the mechanization by up
+/// to `max_latency_s`) and the odometer has passed `standstill_lookahead_s` past it (the
+/// ingest sends an epoch's odometer with the epoch); so D ≥ 1 + max(hold_margin_s +
+/// max_latency_s, standstill_lookahead_s) / epoch_s.
 fn min_feedback_delay(config: &PignavConfig) -> u64 {
-    let lag_s = config.filter.hold_margin_s + config.detector.max_latency_s;
+    let lag_s = (config.filter.hold_margin_s + config.detector.max_latency_s)
+        .max(config.filter.standstill_lookahead_s);
     1 + (lag_s / config.engine.epoch_s - 1e-9).ceil().max(0.0) as u64
 }
 
@@ -115,10 +118,11 @@ fn context(args: &PipelineArgs, topo: &Topology) -> Result<StageContext> {
     if delay < needed {
         anyhow::bail!(
             "topology: feedback_delay_epochs = {delay} is less than the {needed} epochs the filter may lag the \
-             mechanization (1 + ([filter] hold_margin_s {} + [detector] max_latency_s {}) / [engine] epoch_s {}): \
-             the feedback loop would deadlock",
+             mechanization (1 + max([filter] hold_margin_s {} + [detector] max_latency_s {}, [filter] \
+             standstill_lookahead_s {}) / [engine] epoch_s {}): the feedback loop would deadlock",
             config.filter.hold_margin_s,
             config.detector.max_latency_s,
+            config.filter.standstill_lookahead_s,
             config.engine.epoch_s
         );
     }

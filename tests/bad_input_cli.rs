@@ -668,7 +668,7 @@ fn imu_batch_samples_outside_the_wire_capacity_is_a_config_error() {
 }
 
 #[test]
-fn a_hold_margin_the_feedback_delay_cannot_cover_is_refused_instead_of_deadlocking() {
+fn a_look_ahead_the_feedback_delay_cannot_cover_is_refused_instead_of_deadlocking() {
     // The mechanization waits D = 40 epochs for the filter's corrections; the filter waits
     // for the detector to classify hold_margin_s past each epoch, and the detector may lag
     // by max_latency_s (0.5 s). A 4 s margin needs D ≥ 1 + 45 epochs: running it would
@@ -676,8 +676,16 @@ fn a_hold_margin_the_feedback_delay_cannot_cover_is_refused_instead_of_deadlocki
     let c = Case::with_config(|_| {}, Some("[filter]\nhold_margin_s = 4.0\n"));
     c.fails_with(
         "error: topology: feedback_delay_epochs = 40 is less than the 46 epochs the filter may lag the mechanization \
-         (1 + ([filter] hold_margin_s 4 + [detector] max_latency_s 0.5) / [engine] epoch_s 0.1): the feedback loop \
-         would deadlock",
+         (1 + max([filter] hold_margin_s 4 + [detector] max_latency_s 0.5, [filter] standstill_lookahead_s 0.3) / \
+         [engine] epoch_s 0.1): the feedback loop would deadlock",
+    );
+    // The filter also waits for the odometer standstill_lookahead_s past each epoch: 6 s
+    // hung for good before it was counted here.
+    let c = Case::with_config(|_| {}, Some("[filter]\nstandstill_lookahead_s = 6.0\n"));
+    c.fails_with(
+        "error: topology: feedback_delay_epochs = 40 is less than the 61 epochs the filter may lag the mechanization \
+         (1 + max([filter] hold_margin_s 0.3 + [detector] max_latency_s 0.5, [filter] standstill_lookahead_s 6) / \
+         [engine] epoch_s 0.1): the feedback loop would deadlock",
     );
 }
 
