@@ -322,21 +322,24 @@ fn run_toml_negative_noise_spec() {
     ));
 }
 
+/// Turns the sign of the wheel columns `turned(column)` picks (1 = d1) in every odometer row.
+fn negate_wheels(run: &Path, turned: impl Fn(usize) -> bool) {
+    let mut l = lines(run, "odometer.csv");
+    for row in l.iter_mut().skip(1) {
+        let mut f: Vec<String> = row.split(',').map(str::to_string).collect();
+        for (_, x) in f.iter_mut().enumerate().skip(1).filter(|(c, _)| turned(*c)) {
+            *x = (-x.parse::<f64>().unwrap()).to_string();
+        }
+        *row = f.join(",");
+    }
+    write(run, "odometer.csv", &l);
+}
+
 #[test]
 fn an_odometer_that_counts_backwards_is_an_error_naming_the_row() {
     // Every wheel's sign reversed: the run used to end with a track 1.2 km off and only
     // warnings (336 odometer updates refused).
-    let c = Case::new(|r| {
-        let mut l = lines(r, "odometer.csv");
-        for row in l.iter_mut().skip(1) {
-            let mut f: Vec<String> = row.split(',').map(str::to_string).collect();
-            for x in f.iter_mut().skip(1) {
-                *x = (-x.parse::<f64>().unwrap()).to_string();
-            }
-            *row = f.join(",");
-        }
-        write(r, "odometer.csv", &l);
-    });
+    let c = Case::new(|r| negate_wheels(r, |_| true));
     assert_eq!(c.r.status.code(), Some(1), "{}", c.r.stderr);
     let errors: Vec<&str> = c.r.stderr.lines().filter(|l| l.starts_with("error:")).collect();
     assert_eq!(errors.len(), 1, "{}", c.r.stderr);
@@ -355,15 +358,7 @@ fn one_wheel_counting_backwards_is_read_with_its_sign_turned() {
     // Wheel d2's encoder mounted mirrored: the slip screen dropped it as slipping, and the
     // junction detector, which takes the median of the wheels (with two, their mean: 0),
     // saw a PIG at rest, found no junction, and the holds held every bend straight.
-    let c = Case::new(|r| {
-        let mut l = lines(r, "odometer.csv");
-        for row in l.iter_mut().skip(1) {
-            let mut f: Vec<String> = row.split(',').map(str::to_string).collect();
-            f[2] = (-f[2].parse::<f64>().unwrap()).to_string();
-            *row = f.join(",");
-        }
-        write(r, "odometer.csv", &l);
-    });
+    let c = Case::new(|r| negate_wheels(r, |c| c == 2));
     let counts = c.succeeds();
     c.logs(&format!(
         "{}: field 'd2': the wheel counts backwards while the others count forwards",

@@ -74,7 +74,7 @@ pub fn run_offline(
     })
 }
 
-/// Linear interpolation of the cumulative wheel distances at a time.
+/// The odometer samples around each epoch, read ahead as far as the standstill look-ahead.
 struct OdoInterp {
     reader: OdometerReader,
     /// From the last sample at or before the latest epoch on, read up to the first one
