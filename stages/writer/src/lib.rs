@@ -17,9 +17,7 @@ mod tally;
 pub use features::{interpolate_track, position_features, LogDistanceClock};
 pub use geojson::write_centreline;
 pub use raw_inputs::{RawInput, RawInputOrder};
-pub use recording::{
-    topics, BiasSnapshot, Innovation, JunctionState, McapConfig, McapError, McapRecorder, McapSummary, Track,
-};
+pub use recording::{topics, McapConfig, McapError, McapRecorder, McapSummary, Track};
 pub use sensor_pb::{ImuIncrementMsg, OdometerMsg};
 pub use tally::{
     build_tally, tally_for_result, welds_from_junctions, write_tally, TallyConfig, TallySummary, Weld,
@@ -130,7 +128,7 @@ impl ResultWriter {
     }
 
     /// Also records every forward/smoothed row and junction into `recorder` (`run.mcap`);
-    /// the other streams (raw inputs, live track, biases, ...) go through
+    /// the other streams (raw inputs, findings, tally, centreline) go through
     /// [`ResultWriter::recording`].
     pub fn with_recording(mut self, recorder: McapRecorder) -> Self {
         self.recording = Some(recorder);

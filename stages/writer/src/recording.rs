@@ -1,10 +1,9 @@
 //! `run.mcap`: the whole run as one MCAP recording for Foxglove.
 //!
 //! Consumes, as they arrive: the raw inputs (IMU increments, odometer readings, AGM
-//! passages), the live (mechanization), forward (EKF) and smoothed (RTS) states, filter
-//! biases and innovations, junction-detector state, detected junctions, positioned
-//! findings, the centreline and latency snapshots. Emits one MCAP file whose channels are
-//! listed in [`topics`].
+//! passages), the forward (EKF) and smoothed (RTS) states, detected junctions, positioned
+//! findings, the tally and the centreline. Emits one MCAP file whose channels are listed
+//! in [`topics`].
 //!
 //! Tracks and AGMs use Foxglove's built-in `foxglove.LocationFix` (protobuf), so the Map
 //! panel draws them; the centreline is a `foxglove.GeoJSON`. The raw IMU and odometer
@@ -43,28 +42,20 @@ pub mod topics {
     pub const IMU: &str = "/imu";
     pub const ODOMETER: &str = "/odometer";
     pub const AGM: &str = "/agm";
-    pub const LIVE_FIX: &str = "/live/fix";
-    pub const LIVE_STATE: &str = "/live/state";
     pub const FORWARD_FIX: &str = "/forward/fix";
     pub const FORWARD_STATE: &str = "/forward/state";
     pub const SMOOTHED_FIX: &str = "/smoothed/fix";
     pub const SMOOTHED_STATE: &str = "/smoothed/state";
-    pub const BIASES: &str = "/filter/biases";
-    pub const INNOVATIONS: &str = "/filter/innovations";
-    pub const JUNCTION_STATE: &str = "/junction/state";
     pub const JUNCTIONS: &str = "/junctions";
     pub const FINDINGS: &str = "/findings";
     pub const FINDINGS_FIX: &str = "/findings/fix";
     pub const CENTRELINE: &str = "/centreline";
     pub const TALLY: &str = "/tally";
-    pub const LATENCY: &str = "/latency";
 }
 
 /// Which navigation solution a track row belongs to.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Track {
-    /// Free-running strapdown mechanization (before filter corrections are fed back).
-    Live,
     /// Forward (real-time) EKF solution.
     Forward,
     /// RTS-smoothed solution.
@@ -119,53 +110,9 @@ pub enum McapError {
     Live { addr: String, message: String },
 }
 
-/// Filter bias estimate at `t` (`/filter/biases`).
-#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
-pub struct BiasSnapshot {
-    pub t: f64,
-    pub gyro_rad_s: [f64; 3],
-    pub accel_mps2: [f64; 3],
-    /// 1-sigma of the gyro biases.
-    pub gyro_std_rad_s: [f64; 3],
-    /// 1-sigma of the accelerometer biases.
-    pub accel_std_mps2: [f64; 3],
-    /// Estimated scale factor error per odometer wheel (relative).
-    pub odometer_scale: Vec<f64>,
-}
-
-/// One measurement update (`/filter/innovations`).
-#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
-pub struct Innovation {
-    pub t: f64,
-    /// Measurement kind: "zupt", "nhc", "odometer", "agm", "hold", ...
-    pub kind: String,
-    /// Innovation vector (measurement minus prediction), measurement units.
-    pub residual: Vec<f64>,
-    /// 1-sigma of each innovation component (sqrt of the diagonal of S).
-    pub std: Vec<f64>,
-    /// Normalised innovation squared, when computed.
-    pub nis: Option<f64>,
-    pub accepted: bool,
-}
-
-/// Junction detector state at `t` (`/junction/state`).
-#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
-pub struct JunctionState {
-    pub t: f64,
-    /// The detector's test statistic.
-    pub statistic: f64,
-    /// Its detection threshold.
-    pub threshold: f64,
-    pub in_junction: bool,
-}
-
 const JSON: &str = "json";
 const PROTOBUF: &str = "protobuf";
 const JSONSCHEMA: &str = "jsonschema";
-
-fn vec3_schema() -> serde_json::Value {
-    serde_json::json!({"type": "array", "items": {"type": "number"}, "minItems": 3, "maxItems": 3})
-}
 
 fn object_schema(title: &str, props: serde_json::Value) -> Vec<u8> {
     serde_json::json!({"title": title, "type": "object", "properties": props})
@@ -176,8 +123,6 @@ fn object_schema(title: &str, props: serde_json::Value) -> Vec<u8> {
 fn json_schemas() -> BTreeMap<&'static str, (&'static str, Vec<u8>)> {
     use serde_json::json;
     let num = json!({"type": "number"});
-    let v3 = vec3_schema();
-    let nums = json!({"type": "array", "items": {"type": "number"}});
     let state = json!({
         "t": num, "distance": num, "lat": num, "lon": num, "h": num,
         "vn": num, "ve": num, "vd": num,
@@ -185,44 +130,12 @@ fn json_schemas() -> BTreeMap<&'static str, (&'static str, Vec<u8>)> {
         "std_n": num, "std_e": num, "std_d": num,
     });
     let mut m = BTreeMap::new();
-    for topic in [topics::LIVE_STATE, topics::FORWARD_STATE, topics::SMOOTHED_STATE] {
+    for topic in [topics::FORWARD_STATE, topics::SMOOTHED_STATE] {
         m.insert(
             topic,
             ("pignav.NavState", object_schema("pignav.NavState", state.clone())),
         );
     }
-    m.insert(
-        topics::BIASES,
-        (
-            "pignav.Biases",
-            object_schema(
-                "pignav.Biases",
-                json!({"t": num, "gyro_rad_s": v3, "accel_mps2": v3, "gyro_std_rad_s": v3,
-                       "accel_std_mps2": v3, "odometer_scale": nums}),
-            ),
-        ),
-    );
-    m.insert(
-        topics::INNOVATIONS,
-        (
-            "pignav.Innovation",
-            object_schema(
-                "pignav.Innovation",
-                json!({"t": num, "kind": {"type": "string"}, "residual": nums, "std": nums,
-                       "nis": {"type": ["number", "null"]}, "accepted": {"type": "boolean"}}),
-            ),
-        ),
-    );
-    m.insert(
-        topics::JUNCTION_STATE,
-        (
-            "pignav.JunctionState",
-            object_schema(
-                "pignav.JunctionState",
-                json!({"t": num, "statistic": num, "threshold": num, "in_junction": {"type": "boolean"}}),
-            ),
-        ),
-    );
     m.insert(
         topics::JUNCTIONS,
         (
@@ -258,16 +171,6 @@ fn json_schemas() -> BTreeMap<&'static str, (&'static str, Vec<u8>)> {
             ),
         ),
     );
-    m.insert(
-        topics::LATENCY,
-        (
-            "pignav.LatencySnapshot",
-            object_schema(
-                "pignav.LatencySnapshot",
-                json!({"t": num, "stages": {"type": "object"}}),
-            ),
-        ),
-    );
     m
 }
 
@@ -298,7 +201,6 @@ impl Channels {
         let mut fixes = BTreeMap::new();
         for topic in [
             topics::AGM,
-            topics::LIVE_FIX,
             topics::FORWARD_FIX,
             topics::SMOOTHED_FIX,
             topics::FINDINGS_FIX,
@@ -618,7 +520,6 @@ impl McapRecorder {
     /// `/<track>/fix` and the full state as JSON on `/<track>/state`.
     pub fn record_track(&mut self, track: Track, row: &TrajectoryRow) -> Result<(), McapError> {
         let (fix_topic, state_topic, frame) = match track {
-            Track::Live => (topics::LIVE_FIX, topics::LIVE_STATE, "live"),
             Track::Forward => (topics::FORWARD_FIX, topics::FORWARD_STATE, "forward"),
             Track::Smoothed => (topics::SMOOTHED_FIX, topics::SMOOTHED_STATE, "smoothed"),
         };
@@ -646,18 +547,6 @@ impl McapRecorder {
             "std_n": row.std_n, "std_e": row.std_e, "std_d": row.std_d,
         });
         self.log_json(state_topic, row.t, &msg)
-    }
-
-    pub fn record_biases(&mut self, b: &BiasSnapshot) -> Result<(), McapError> {
-        self.log_json(topics::BIASES, b.t, b)
-    }
-
-    pub fn record_innovation(&mut self, i: &Innovation) -> Result<(), McapError> {
-        self.log_json(topics::INNOVATIONS, i.t, i)
-    }
-
-    pub fn record_junction_state(&mut self, s: &JunctionState) -> Result<(), McapError> {
-        self.log_json(topics::JUNCTION_STATE, s.t, s)
     }
 
     /// A detected junction, logged at its start time.
@@ -724,11 +613,6 @@ impl McapRecorder {
             })?;
         }
         Ok(())
-    }
-
-    /// A latency snapshot (any JSON object, e.g. per-stage percentiles) at `t_s`.
-    pub fn record_latency(&mut self, t_s: f64, snapshot: &serde_json::Value) -> Result<(), McapError> {
-        self.log_json(topics::LATENCY, t_s, snapshot)
     }
 
     /// Writes the summary section and footer, closes the file.

@@ -7,10 +7,7 @@ use pignav_core::imu::ImuIncrement;
 use pignav_core::runfolder::{
     AgmRecord, FeatureOut, JunctionRow, OdometerRecord, TallyRow, TrajectoryRow, MAX_WHEELS,
 };
-use pignav_writer::{
-    topics, BiasSnapshot, ImuIncrementMsg, Innovation, JunctionState, McapConfig, McapRecorder, OdometerMsg,
-    Track,
-};
+use pignav_writer::{topics, ImuIncrementMsg, McapConfig, McapRecorder, OdometerMsg, Track};
 use prost::Message as _;
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -50,16 +47,9 @@ fn record(path: &Path, config: &McapConfig) -> McapRecorder {
             d[0] = t * 2.0;
             d[1] = t * 2.01;
             r.record_odometer(&OdometerRecord { t, wheels: 2, d }).unwrap();
-            for track in [Track::Live, Track::Forward, Track::Smoothed] {
+            for track in [Track::Forward, Track::Smoothed] {
                 r.record_track(track, &row(t)).unwrap();
             }
-            r.record_junction_state(&JunctionState {
-                t,
-                statistic: t,
-                threshold: 3.0,
-                in_junction: t > 3.0,
-            })
-            .unwrap();
         }
     }
     r.record_agm(&AgmRecord {
@@ -70,24 +60,6 @@ fn record(path: &Path, config: &McapConfig) -> McapRecorder {
         h: 80.0,
     })
     .unwrap();
-    r.record_biases(&BiasSnapshot {
-        t: 1.0,
-        gyro_rad_s: [1e-6, 2e-6, 3e-6],
-        odometer_scale: vec![0.01, -0.02],
-        ..Default::default()
-    })
-    .unwrap();
-    for (t, ok) in [(1.0, true), (2.0, false)] {
-        r.record_innovation(&Innovation {
-            t,
-            kind: "odometer".into(),
-            residual: vec![0.1],
-            std: vec![0.05],
-            nis: Some(4.0),
-            accepted: ok,
-        })
-        .unwrap();
-    }
     r.record_junction(&JunctionRow {
         t_start: 3.1,
         t_end: 3.3,
@@ -124,11 +96,6 @@ fn record(path: &Path, config: &McapConfig) -> McapRecorder {
         strain_pct: 0.0017,
     })
     .unwrap();
-    r.record_latency(
-        4.0,
-        &serde_json::json!({"t": 4.0, "stages": {"filter": {"p99_us": 120}}}),
-    )
-    .unwrap();
     // A time MCAP cannot hold is dropped and counted, not written.
     r.record_imu(&ImuIncrement {
         t_s: f64::NAN,
@@ -144,21 +111,15 @@ fn expected_counts() -> BTreeMap<&'static str, u64> {
         (topics::IMU, IMU_N as u64),
         (topics::ODOMETER, epochs),
         (topics::AGM, 1),
-        (topics::LIVE_FIX, epochs),
-        (topics::LIVE_STATE, epochs),
         (topics::FORWARD_FIX, epochs),
         (topics::FORWARD_STATE, epochs),
         (topics::SMOOTHED_FIX, epochs),
         (topics::SMOOTHED_STATE, epochs),
-        (topics::JUNCTION_STATE, epochs),
-        (topics::BIASES, 1),
-        (topics::INNOVATIONS, 2),
         (topics::JUNCTIONS, 1),
         (topics::FINDINGS, 1),
         (topics::FINDINGS_FIX, 1),
         (topics::CENTRELINE, 1),
         (topics::TALLY, 1),
-        (topics::LATENCY, 1),
     ])
 }
 
@@ -210,7 +171,6 @@ fn channels_schemas_and_counts_read_back_exactly() {
         "protobuf".to_string(),
     );
     for topic in [
-        topics::LIVE_FIX,
         topics::FORWARD_FIX,
         topics::SMOOTHED_FIX,
         topics::AGM,
@@ -227,9 +187,6 @@ fn channels_schemas_and_counts_read_back_exactly() {
         (topics::ODOMETER, "pignav.Odometer", PB),
         (topics::SMOOTHED_STATE, "pignav.NavState", JSON),
         (topics::TALLY, "pignav.TallyJoint", JSON),
-        (topics::BIASES, "pignav.Biases", JSON),
-        (topics::INNOVATIONS, "pignav.Innovation", JSON),
-        (topics::JUNCTION_STATE, "pignav.JunctionState", JSON),
     ] {
         let (_, n, e, m) = &by_topic[topic];
         assert_eq!(
@@ -363,7 +320,13 @@ fn result_writer_mirrors_its_rows_into_the_recording() {
     }
     w.recording()
         .unwrap()
-        .record_track(Track::Live, &row(0.5))
+        .record_agm(&AgmRecord {
+            t: 0.5,
+            id: "AGM1".into(),
+            lat: 45.0,
+            lon: -75.0,
+            h: 80.0,
+        })
         .unwrap();
     w.on_junction(&JunctionRow {
         t_start: 1.0,
@@ -375,8 +338,8 @@ fn result_writer_mirrors_its_rows_into_the_recording() {
     })
     .unwrap();
     let counts = w.finish().unwrap();
-    // 3 forward + 3 smoothed epochs (fix + state each), 1 live epoch (2), 1 junction.
-    assert_eq!(counts.mcap_messages, 6 * 2 + 2 + 1);
+    // 3 forward + 3 smoothed epochs (fix + state each), 1 AGM, 1 junction.
+    assert_eq!(counts.mcap_messages, 6 * 2 + 1 + 1);
     let buf = std::fs::read(dir.path().join("run.mcap")).unwrap();
     let s = mcap::Summary::read(&buf).unwrap().unwrap();
     let stats = s.stats.unwrap();
@@ -391,7 +354,7 @@ fn result_writer_mirrors_its_rows_into_the_recording() {
     };
     assert_eq!(count(topics::FORWARD_FIX), 3);
     assert_eq!(count(topics::SMOOTHED_STATE), 3);
-    assert_eq!(count(topics::LIVE_FIX), 1);
+    assert_eq!(count(topics::AGM), 1);
     assert_eq!(count(topics::JUNCTIONS), 1);
     assert!(dir.path().join("trajectory.csv").is_file());
 }
