@@ -20,6 +20,11 @@ use thiserror::Error;
 /// Normal-consistent scale of the MAD.
 const MAD_TO_SIGMA: f64 = 1.4826;
 
+/// Steeper than this the pipe is vertical for the heading: its axis has no horizontal
+/// direction left to take a heading from (at 85° an attitude error of 0.1 mrad already
+/// moves atan2 of the horizontal part by 0.07°; at 89.99° by 30°).
+const VERTICAL_PITCH_RAD: f64 = 85.0 * std::f64::consts::PI / 180.0;
+
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum JunctionKind {
@@ -275,6 +280,10 @@ struct State {
     nested: Vec<JunctionEvent>,
     odo: TimeRing,
     att: TimeRing,
+    /// Heading (rad) the pipe had when it last turned vertical: a junction that starts in
+    /// a vertical run takes its heading change from there.
+    #[serde(default)]
+    heading_into_vertical_rad: Option<f64>,
     last_weld_distance_m: Option<f64>,
     events: VecDeque<JunctionEvent>,
     rejected: u64,
@@ -388,6 +397,7 @@ impl JunctionDetector {
             nested: Vec::new(),
             odo: TimeRing::new(c.odo_buffer_len),
             att: TimeRing::new(c.attitude_buffer_len),
+            heading_into_vertical_rad: None,
             last_weld_distance_m: None,
             events: VecDeque::new(),
             rejected: 0,
@@ -1019,10 +1029,7 @@ impl JunctionDetector {
             .trimmed_span(b.start_index, b.last_active, b.peak_amp)
             .unwrap_or((b.t_start_s, b.t_last_active_s));
         let d = |t: f64| self.state.odo.at(t, false).map_or(0.0, |v| v.0);
-        let (dh, dp) = match (self.state.att.at(t0, true), self.state.att.at(t1, true)) {
-            (Some((h0, p0)), Some((h1, p1))) => (wrap_pi(h1 - h0), p1 - p0),
-            _ => (0.0, 0.0),
-        };
+        let (dh, dp) = self.attitude_change(self.state.att.at(t0, true), self.state.att.at(t1, true));
         let (d0, d1) = (d(t0), d(t1));
         self.state.nested.push(JunctionEvent {
             t_start_s: t0,
@@ -1055,13 +1062,12 @@ impl JunctionDetector {
             self.emit_nested(nested);
             return;
         }
-        let c = &self.config;
         let t_end = o.t_last_active_s;
         let d_end = self.state.odo.at(t_end, false).map_or(0.0, |v| v.0);
-        let (dh, dp) = match (o.attitude_start, self.state.att.at(t_end, true)) {
-            (Some((h0, p0)), Some((h1, p1))) => (wrap_pi(h1 - h0), p1 - p0),
-            _ => (0.0, 0.0),
-        };
+        let end = self.state.att.at(t_end, true);
+        let (dh, dp) = self.attitude_change(o.attitude_start, end);
+        self.note_vertical(o.attitude_start, end);
+        let c = &self.config;
         let kind = if o.gyro_seen || o.deflection >= c.bend_min_angle_rad {
             JunctionKind::Bend
         } else if t_end - o.t_start_s <= c.weld_max_duration_s {
@@ -1088,6 +1094,33 @@ impl JunctionDetector {
         // a bend reported its own weld already.
         if kind == JunctionKind::Bend {
             self.emit_nested(nested);
+        }
+    }
+
+    /// Heading and pitch change (rad) between two (heading, pitch) samples. A vertical end
+    /// has no heading of its own: an end in a vertical run keeps the start's heading, a
+    /// start in one the heading the pipe had when it turned vertical. So an elbow into a
+    /// riser reports no heading change, and the elbow out of it the whole turn made in
+    /// between, instead of two differences of atan2 noise.
+    fn attitude_change(&self, start: Option<(f64, f64)>, end: Option<(f64, f64)>) -> (f64, f64) {
+        let (Some((h0, p0)), Some((h1, p1))) = (start, end) else {
+            return (0.0, 0.0);
+        };
+        let h0 = match self.state.heading_into_vertical_rad {
+            Some(h) if p0.abs() > VERTICAL_PITCH_RAD => h,
+            _ => h0,
+        };
+        let h1 = if p1.abs() > VERTICAL_PITCH_RAD { h0 } else { h1 };
+        (wrap_pi(h1 - h0), p1 - p0)
+    }
+
+    /// Remembers the heading a junction carried the pipe into a vertical run with.
+    fn note_vertical(&mut self, start: Option<(f64, f64)>, end: Option<(f64, f64)>) {
+        let (Some((h0, p0)), Some((_, p1))) = (start, end) else {
+            return;
+        };
+        if p1.abs() > VERTICAL_PITCH_RAD && p0.abs() <= VERTICAL_PITCH_RAD {
+            self.state.heading_into_vertical_rad = Some(h0);
         }
     }
 

@@ -250,6 +250,48 @@ fn heading_and_pitch_change_come_from_the_pushed_attitude() {
     assert!(weld.heading_change_rad.abs() < 1e-12);
 }
 
+/// Two elbows (90° down, then 90° back up to level) with a vertical run between them in
+/// which the heading is atan2 of a horizontal part that is all attitude noise.
+#[test]
+fn elbows_into_and_out_of_a_vertical_run_report_the_heading_the_pipe_really_turned() {
+    let sc = Scenario {
+        bends: vec![(20.0, 1.5, 1.0), (30.0, 1.5, 1.0)],
+        ..Scenario::default()
+    };
+    let run = generate(&sc, 8);
+    let half_pi = std::f64::consts::FRAC_PI_2;
+    // Out of the riser the pipe heads 0.4 rad further round than into it.
+    let (heading_in, heading_out) = (3.0, 3.4);
+    let ramp = |t: f64, t0: f64| ((t - t0) / 1.5).clamp(0.0, 1.0);
+    let attitude = |t: f64| -> (f64, f64) {
+        let pitch = -half_pi * ramp(t, 20.0) + half_pi * ramp(t, 30.0);
+        if pitch.abs() > 89.0f64.to_radians() {
+            // Vertical: any heading at all, as atan2(noise, noise) gives.
+            return (pignav_core::attitude::wrap_pi(7.0 * t), pitch);
+        }
+        (if t < 25.0 { heading_in } else { heading_out }, pitch)
+    };
+    let mut d = JunctionDetector::new(config(Method::Fused), FS_HZ).unwrap();
+    let mut pos = 0;
+    let mut ev = Vec::new();
+    for inc in &run.imu {
+        let (h, p) = attitude(inc.t_s);
+        d.push_attitude(inc.t_s, h, p).unwrap();
+        let k = (inc.t_s * FS_HZ).round() as usize;
+        ev.extend(run_online(&mut d, &run, k - 1, k, &mut pos));
+    }
+    ev.extend(finish(&mut d, &run, pos));
+    let bends: Vec<_> = ev.iter().filter(|e| e.kind == JunctionKind::Bend).collect();
+    assert_eq!(bends.len(), 2, "{ev:?}");
+    let (down, up) = (bends[0], bends[1]);
+    assert!((down.pitch_change_rad + half_pi).abs() < 0.05, "{down:?}");
+    assert!((up.pitch_change_rad - half_pi).abs() < 0.05, "{up:?}");
+    // Into the riser: no heading change; out of it: the whole 0.4 rad, to the bit of the
+    // two level headings.
+    assert_eq!(down.heading_change_rad, 0.0, "{down:?}");
+    assert_eq!(up.heading_change_rad, heading_out - heading_in, "{up:?}");
+}
+
 #[test]
 fn config_whose_latency_exceeds_the_bound_is_refused() {
     let cfg = DetectorConfig {
