@@ -102,6 +102,11 @@ pub fn orthonormalize(c: &Matrix3<f64>) -> Matrix3<f64> {
     c * (Matrix3::identity() * 3.0 - e) * 0.5
 }
 
+/// Steeper than this a pipe is vertical for its heading: its axis has no horizontal
+/// direction left to take one from (at 85° an attitude error of 0.1 mrad moves atan2 of
+/// the horizontal part by 0.07°; at 89.99° by 30°).
+pub const VERTICAL_PITCH_RAD: f64 = 85.0 * std::f64::consts::PI / 180.0;
+
 /// Wraps an angle in degrees into [0, 360).
 pub fn wrap_deg_360(deg: f64) -> f64 {
     let w = deg.rem_euclid(360.0);

@@ -10,7 +10,7 @@
 use crate::config::{DetectorConfig, Method};
 use crate::fos::{CandidateSet, FosStop, FosWorkspace};
 use crate::wavelet::Db8Bank;
-use pignav_core::attitude::wrap_pi;
+use pignav_core::attitude::{wrap_pi, VERTICAL_PITCH_RAD};
 use pignav_core::earth::OMEGA_IE;
 use pignav_core::imu::ImuIncrement;
 use serde::{Deserialize, Serialize};
@@ -19,11 +19,6 @@ use thiserror::Error;
 
 /// Normal-consistent scale of the MAD.
 const MAD_TO_SIGMA: f64 = 1.4826;
-
-/// Steeper than this the pipe is vertical for the heading: its axis has no horizontal
-/// direction left to take a heading from (at 85° an attitude error of 0.1 mrad already
-/// moves atan2 of the horizontal part by 0.07°; at 89.99° by 30°).
-const VERTICAL_PITCH_RAD: f64 = 85.0 * std::f64::consts::PI / 180.0;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]

@@ -9,7 +9,9 @@
 //!
 //! Curvature is the joint's mean: the change of the tangent between its two ends over its
 //! length, κ_h = Δψ·cos θ̄ / L, κ_v = Δθ / L (ψ heading unwrapped, θ pitch, θ̄ the joint's
-//! mean pitch; Frenet–Serret in heading/pitch form, integrated along the joint). For a
+//! mean pitch; Frenet–Serret in heading/pitch form, integrated along the joint). A joint
+//! with an end in a vertical run (a riser), where ψ is noise, takes κ from the angle
+//! between its end tangents instead, κ = ∠(t₀, t₁) / L, κ_h = ±√(κ² − κ_v²). For a
 //! uniform arc that is 1/R; for a joint holding a short factory bend (0.5 m of a 12 m
 //! joint) it is bend angle / joint length whatever the bend's place in the joint, which a
 //! least-squares slope of ψ(s) is not (a step of Δ at distance a into a joint of length L
@@ -22,7 +24,7 @@
 //! (a weld in a factory bend, whose reported turn is the bend's across the weld).
 
 use crate::features::lerp_row;
-use pignav_core::attitude::wrap_deg_360;
+use pignav_core::attitude::{wrap_deg_360, VERTICAL_PITCH_RAD};
 use pignav_core::runfolder::{
     names, write_csv, CsvRecord, CsvRowReader, JunctionRow, TallyRow, TrajectoryRow,
 };
@@ -221,9 +223,17 @@ impl Builder {
         // Mean curvature: the tangent's turn between the joint's ends over its length
         // (Frenet–Serret, κ_h = dψ/ds·cos θ, κ_v = dθ/ds, integrated over the joint).
         let (k_h, k_v) = if length > 1e-6 {
+            let (theta0, theta1) = (start.pitch.to_radians(), end.row.pitch.to_radians());
             let dpsi = end.psi_rad - j.start.psi_rad;
-            let dtheta = (end.row.pitch - start.pitch).to_radians();
-            (dpsi * mean_theta.cos() / length, dtheta / length)
+            let k_v = (end.row.pitch - start.pitch).to_radians() / length;
+            if theta0.abs().max(theta1.abs()) > VERTICAL_PITCH_RAD {
+                let (t0, t1) = (tangent(j.start.psi_rad, theta0), tangent(end.psi_rad, theta1));
+                let turn = t0.cross(&t1).norm().atan2(t0.dot(&t1));
+                let k_h_abs = ((turn / length).powi(2) - k_v * k_v).max(0.0).sqrt();
+                (k_h_abs.copysign(dpsi), k_v)
+            } else {
+                (dpsi * mean_theta.cos() / length, k_v)
+            }
         } else {
             self.summary.degenerate_joints += 1;
             (0.0, 0.0)
@@ -248,6 +258,13 @@ impl Builder {
             strain_pct,
         }
     }
+}
+
+/// The unit tangent of the pipe in NED at heading `psi_rad`, pitch `theta_rad`.
+fn tangent(psi_rad: f64, theta_rad: f64) -> nalgebra::Vector3<f64> {
+    let (sp, cp) = psi_rad.sin_cos();
+    let (st, ct) = theta_rad.sin_cos();
+    nalgebra::Vector3::new(ct * cp, ct * sp, -st)
 }
 
 /// Builds the tally from `welds` (any order) and the time-ordered `track` file.
@@ -581,6 +598,41 @@ mod tests {
             let turned = ((s - 12.0 - a_m) / arc_m).clamp(0.0, 1.0) * ANGLE_DEG;
             (wrap_deg_360(340.0 + turned), 2.0)
         }
+    }
+
+    #[test]
+    fn a_riser_bends_in_the_vertical_only_whatever_heading_its_vertical_run_shows() {
+        // A 90° elbow down in joint 2 (12-24 m), a vertical joint 3, a 90° elbow back up to
+        // level at the same heading in joint 4. In the vertical the heading is atan2 noise.
+        let elbow = |s: f64, at: f64| ((s - at) / 0.8).clamp(0.0, 1.0) * 90.0;
+        let attitude = |s: f64| {
+            let pitch = -elbow(s, 17.0) + elbow(s, 41.0);
+            let heading = if pitch < -89.0 {
+                (s * 7919.0) % 360.0
+            } else {
+                340.0
+            };
+            (heading, pitch)
+        };
+        let dir = tempfile::tempdir().unwrap();
+        let track = dir.path().join("smoothed.csv");
+        write_line(&track, 48.0, attitude);
+        let welds: Vec<Weld> = [12.0, 24.0, 36.0].map(weld_at).to_vec();
+        let (rows, summary) = build_tally(&welds, &track, Some(D_M), &TallyConfig::default()).unwrap();
+        assert_eq!(rows.len(), 4);
+        let elbow_per_km = 90f64.to_radians() / 12.0 * 1000.0;
+        for (r, sign) in [(&rows[1], -1.0), (&rows[3], 1.0)] {
+            assert!(
+                (r.curv_v - sign * elbow_per_km).abs() < 1e-9 * elbow_per_km,
+                "{r:?}"
+            );
+            assert!(r.curv_h.abs() < 1e-6 * elbow_per_km, "{r:?}");
+            let strain = elbow_per_km / 1000.0 * D_M / 2.0 * 100.0;
+            assert!((r.strain_pct - strain).abs() < 1e-6 * strain, "{r:?}");
+        }
+        let vertical = &rows[2];
+        assert!(vertical.curv_h.hypot(vertical.curv_v) < 1e-6, "{vertical:?}");
+        assert_eq!(summary.bends, 2);
     }
 
     #[test]
