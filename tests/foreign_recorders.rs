@@ -732,7 +732,7 @@ fn a_tool_that_rolls_while_its_wheels_stand_still_keeps_its_roll() {
     }
     std::fs::write(run.join("imu.csv"), out).unwrap();
     let threads = dir.path().join("threads");
-    run_ok(&run, &threads, "threads", &["--quiet"], LIMIT);
+    let finished = run_ok(&run, &threads, "threads", &[], LIMIT);
     let truth = numeric_rows(&run, "truth.csv");
     let truth_end = truth.last().unwrap();
     let turned_deg = (rate * (truth_end[0] - t_roll)).to_degrees();
@@ -756,6 +756,8 @@ fn a_tool_that_rolls_while_its_wheels_stand_still_keeps_its_roll() {
         (stall - expected).abs() <= 2.0,
         "{stall} stall epochs, {expected:.1} expected"
     );
+    // A PIG parked in the receiver is no bad input: counted, not warned about.
+    assert!(!finished.stderr.contains("stall_epochs"), "{}", finished.stderr);
 }
 
 #[test]

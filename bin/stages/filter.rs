@@ -256,11 +256,17 @@ impl StageLogic for FilterStage {
             ("references_unapplied".into(), self.references_unapplied),
             ("launcher_period_cut".into(), self.launcher_period_cut),
             ("imu_gaps_inflated".into(), s.imu_gaps),
-            ("stall_epochs".into(), s.stall_epochs),
             (
                 "wheel_offset_intervals_refused".into(),
                 self.filter.ekf().map_or(0, |e| e.wheel_offsets().refused),
             ),
         ]
+    }
+
+    /// Epochs given zero-velocity updates at a stall: a PIG that stops (in the receiver,
+    /// behind a valve) is no fault of the recording.
+    fn tallies(&self) -> Vec<(String, u64)> {
+        let stall_epochs = self.filter.ekf().map_or(0, |e| e.stats().stall_epochs);
+        vec![("stall_epochs".into(), stall_epochs)]
     }
 }

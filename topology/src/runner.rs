@@ -41,8 +41,9 @@ impl Default for RunOptions {
 /// Environment variable the supervisor sets: how often this stage was restarted.
 pub const ENV_RESTARTS: &str = "PIGNAV_RESTARTS";
 
-/// Writes the latency files and `<stage>.counters.csv`: the loss counters, `restarts`
-/// and the logic's recoveries (each nonzero loss or recovery is logged as a warning).
+/// Writes the latency files and `<stage>.counters.csv`: the loss counters, `restarts`,
+/// the logic's recoveries (each nonzero loss or recovery is logged as a warning) and its
+/// tallies (not logged).
 fn finish_stage(
     lat: &StageLatency,
     rep: &StageReport,
@@ -60,6 +61,7 @@ fn finish_stage(
     let mut counters = rep.loss_counters();
     counters.push(("restarts".into(), restarts));
     counters.extend(recoveries);
+    counters.extend(logic.tallies());
     if let Some(d) = &opts.latency_dir {
         let io = |e: std::io::Error| StageError::Logic {
             stage: lat.stage.clone(),

@@ -61,6 +61,12 @@ pub trait StageLogic {
     fn counters(&self) -> Vec<(String, u64)> {
         Vec::new()
     }
+    /// Counts of what the stage saw that is no fault of the input (epochs at a
+    /// standstill, ...), asked with [`StageLogic::counters`]: written to the same file
+    /// but not logged, so a clean run prints no warning.
+    fn tallies(&self) -> Vec<(String, u64)> {
+        Vec::new()
+    }
 }
 
 /// Outputs of a stage as the logic sees them.
