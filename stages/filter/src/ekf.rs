@@ -17,6 +17,7 @@
 use crate::bend_guard::{BendGuard, Deflection, DeflectionNoise};
 use crate::chi2::chi2_quantile;
 use crate::config::{FilterConfig, JunctionModel};
+use crate::held_axis::HeldAxis;
 use crate::junction::Phase;
 use crate::model::{coast_matrix, system_matrix, BiasModel, Linearization, NoiseDensities};
 use crate::record::{EpochRecord, HiddenTurn, NavSnapshot};
@@ -48,6 +49,21 @@ pub(crate) struct PipeAxis {
     pub(crate) d_att: Matrix2x3<f64>,
     /// ∂(pitch, heading)/∂(misalignment error), est − true.
     pub(crate) d_mis: nalgebra::Matrix2<f64>,
+    /// The axis u (NED, unit) and ∂u/∂ψ, ∂u/∂(misalignment error), est − true.
+    pub(crate) u_ned: Vector3<f64>,
+    pub(crate) du_att: Matrix3<f64>,
+    pub(crate) du_mis: nalgebra::Matrix3x2<f64>,
+}
+
+impl PipeAxis {
+    /// ∂/∂ψ and ∂/∂(misalignment error) of the axis's components along the rows of
+    /// `across` (est − true).
+    pub(crate) fn sensitivities_across(
+        &self,
+        across: &Matrix2x3<f64>,
+    ) -> (Matrix2x3<f64>, nalgebra::Matrix2<f64>) {
+        (across * self.du_att, across * self.du_mis)
+    }
 }
 
 /// Accepted / rejected counts of one kind of update.
@@ -224,6 +240,17 @@ pub struct Hold {
     /// `bend_guard_probation_s`, and a hold then starts afresh.
     #[serde(default)]
     pub probation_until_t_s: Option<f64>,
+    /// The clone model's held axis (absent in older snapshots: built from pitch/heading).
+    #[serde(default)]
+    pub held: Option<HeldAxis>,
+}
+
+impl Hold {
+    /// The held axis of the clone model.
+    pub fn held_axis(&self) -> HeldAxis {
+        self.held
+            .unwrap_or_else(|| HeldAxis::from_pitch_heading(self.pitch_rad, self.heading_rad))
+    }
 }
 
 /// Odometer bookkeeping between odometer updates: the sample the next interval starts at
@@ -1639,17 +1666,27 @@ impl Ekf {
         }
         let axis = self.pipe_axis(&nav.c_bn);
         let r = self.cfg.hold_std_deg.to_radians().powi(2);
-        let y = [
-            hold.pitch_rad - axis.pitch_rad,
-            wrap_pi(hold.heading_rad - axis.heading_rad),
-        ];
+        let clone = self.cfg.junction_model == JunctionModel::Clone;
+        // The chapter's rows (eq. 17–18) hold Euler pitch and heading; the clone model
+        // holds the axis vector ([`crate::held_axis`]), right at any pitch.
+        let (y, d_att, d_mis) = if clone {
+            let held = hold.held_axis();
+            let (d_att, d_mis) = axis.sensitivities_across(&held.across());
+            (held.residual(&axis.u_ned), d_att, d_mis)
+        } else {
+            let y = [
+                hold.pitch_rad - axis.pitch_rad,
+                wrap_pi(hold.heading_rad - axis.heading_rad),
+            ];
+            (y, axis.d_att, axis.d_mis)
+        };
         let rows: Vec<MeasRow> = (0..2)
             .map(|i| {
                 let mut h = Row::zeros();
-                fill3(&mut h, ATT, &(-axis.d_att.row(i).into_owned()));
-                h[MIS] = -axis.d_mis[(i, 0)];
-                h[MIS + 1] = -axis.d_mis[(i, 1)];
-                if self.cfg.junction_model == JunctionModel::Clone {
+                fill3(&mut h, ATT, &(-d_att.row(i).into_owned()));
+                h[MIS] = -d_mis[(i, 0)];
+                h[MIS + 1] = -d_mis[(i, 1)];
+                if clone {
                     h[CLONE + i] = 1.0;
                 }
                 MeasRow { h, y: y[i], r }
@@ -1733,11 +1770,15 @@ impl Ekf {
         // (0, 1, 0) and the unit vector's derivative (I − ûûᵀ) ∂u_b / |u_b|.
         let across = Matrix3::identity() - u_hat * u_hat.transpose();
         let du_dm = c_bn * across * nalgebra::Matrix3x2::new(0.0, 0.0, 0.0, 1.0, -1.0, 0.0) / n;
+        let (du_att, du_mis) = (-skew(&u), -du_dm);
         PipeAxis {
             pitch_rad: (-u.z).clamp(-1.0, 1.0).asin(),
             heading_rad: u.y.atan2(u.x),
-            d_att: -(j_u * skew(&u)),
-            d_mis: -(j_u * du_dm),
+            d_att: j_u * du_att,
+            d_mis: j_u * du_mis,
+            u_ned: u,
+            du_att,
+            du_mis,
         }
     }
 
@@ -1762,6 +1803,7 @@ impl Ekf {
             heading_rad: axis.heading_rad,
             guard: Some(self.new_guard(nav)),
             probation_until_t_s: Some(nav.t_s + self.cfg.bend_guard_probation_s),
+            held: None,
         }
     }
 
@@ -1810,8 +1852,9 @@ impl Ekf {
         }
         if let Some(h) = self.hold.as_mut() {
             if self.cfg.junction_model == JunctionModel::Clone {
-                h.pitch_rad -= x[CLONE];
-                h.heading_rad = wrap_pi(h.heading_rad - x[CLONE + 1]);
+                let held = h.held_axis().corrected([x[CLONE], x[CLONE + 1]]);
+                (h.pitch_rad, h.heading_rad) = held.pitch_heading();
+                h.held = Some(held);
             }
             if let Some(g) = h.guard.as_mut() {
                 g.add_feedback(&v3(ATT));
@@ -1868,27 +1911,31 @@ impl Ekf {
     /// Roumeliotis & Burdick 2002), and J enters the next interval's Φ.
     fn start_hold(&mut self, nav: &NavState, segment: u64) {
         let axis = self.pipe_axis(&nav.c_bn);
+        let clone = self.cfg.junction_model == JunctionModel::Clone;
+        let held = HeldAxis::from_pitch_heading(axis.pitch_rad, axis.heading_rad);
         self.hold = Some(Hold {
             segment,
             pitch_rad: axis.pitch_rad,
             heading_rad: axis.heading_rad,
             guard: self.cfg.bend_guard.then(|| self.new_guard(nav)),
             probation_until_t_s: None,
+            held: clone.then_some(held),
         });
         self.stats.segments_started += 1;
-        if self.cfg.junction_model != JunctionModel::Clone {
+        if !clone {
             return;
         }
+        let (d_att, d_mis) = axis.sensitivities_across(&held.across());
         let mut j = Matrix::identity();
         for i in 0..2 {
             for c in 0..N {
                 j[(CLONE + i, c)] = 0.0;
             }
             for c in 0..3 {
-                j[(CLONE + i, ATT + c)] = axis.d_att[(i, c)];
+                j[(CLONE + i, ATT + c)] = d_att[(i, c)];
             }
             for c in 0..2 {
-                j[(CLONE + i, MIS + c)] = axis.d_mis[(i, c)];
+                j[(CLONE + i, MIS + c)] = d_mis[(i, c)];
             }
         }
         self.p = j * self.p * j.transpose();

@@ -8,13 +8,14 @@
 //!
 //! Error state ([`state`]): δr NED (m), δv NED, ψ (NED), residual gyro and accelerometer
 //! biases (first-order Gauss–Markov, τ and σ from run.toml), one odometer scale error per
-//! wheel (up to [`state::MAX_FILTER_WHEELS`]), and two clone states (pitch, heading of the
-//! current straight segment) for the `clone` junction model. See [`ekf`] for the protocol.
+//! wheel (up to [`state::MAX_FILTER_WHEELS`]), and two clone states (the held axis of the
+//! current straight segment, [`held_axis`]) for the `clone` junction model. See [`ekf`] for the protocol.
 
 pub mod bend_guard;
 pub mod chi2;
 pub mod config;
 pub mod ekf;
+pub mod held_axis;
 pub mod junction;
 pub mod model;
 pub mod odometer;

@@ -22,7 +22,8 @@ pub const BG: usize = 9;
 pub const BA: usize = 12;
 /// Residual odometer scale error per wheel (relative): measured = (1 + k) true.
 pub const ODO: usize = 15;
-/// Error of the held (pitch, heading) of the current straight segment (rad), est − true.
+/// Error of the current straight segment's held axis (rad), est − true, along its two
+/// across directions ([`crate::held_axis`]): pitch and cos θ · heading in level pipe.
 pub const CLONE: usize = 15 + MAX_FILTER_WHEELS;
 /// Residual misalignment of the IMU on the pipe axis (rad), true − estimate: (pitch, yaw)
 /// of the axis in the body frame, which points along (1, yaw, −pitch) to first order. The

@@ -607,6 +607,93 @@ fn the_clone_hold_keeps_the_start_uncertainty_the_chapter_hold_forgets_it() {
     );
 }
 
+/// σ of the pipe axis's error (est − true) along the two across directions of `held`.
+fn axis_across_std(ekf: &Ekf, nav: &NavState, held: &crate::held_axis::HeldAxis) -> [f64; 2] {
+    let axis = ekf.pipe_axis(&nav.c_bn);
+    let (d_att, d_mis) = axis.sensitivities_across(&held.across());
+    let p = ekf.covariance();
+    [0, 1].map(|i| {
+        let mut e = Row::zeros();
+        for k in 0..3 {
+            e[ATT + k] = d_att[(i, k)];
+        }
+        e[MIS] = d_mis[(i, 0)];
+        e[MIS + 1] = d_mis[(i, 1)];
+        (e * p * e.transpose())[0].sqrt()
+    })
+}
+
+#[test]
+fn a_riser_s_vertical_run_is_held_across_its_axis_like_a_level_pipe() {
+    // 0.1° off plumb the Euler heading of the axis moves 1/cos θ = 573 times faster than
+    // the axis: a wobble of 0.03° across the pipe is 17° of heading against a 0.05° hold.
+    // The clone model holds the axis vector and sees the wobble as it is.
+    for pitch_deg in [-89.9, -90.0, 0.0] {
+        let (accepted, rejected, held, s0, s1) = wobbling_hold(pitch_deg);
+        assert_eq!((accepted, rejected), (299, 0), "pitch {pitch_deg}°");
+        // The hold knows no more of the axis than its start did, and loses nothing.
+        for i in 0..2 {
+            assert!(
+                s1[i] > 0.9 * s0[i] && s1[i] < 1.1 * s0[i],
+                "{s1:?} vs start {s0:?}"
+            );
+        }
+        let pitch = pitch_deg.to_radians();
+        let u0 = Vector3::new(
+            pitch.cos() * 0.3f64.cos(),
+            pitch.cos() * 0.3f64.sin(),
+            -pitch.sin(),
+        );
+        // The held axis takes a share of each unmodelled step of 0.06°; it wanders by a
+        // few steps, and never off to another axis.
+        assert!(
+            (held.axis() - u0).norm() < 0.25f64.to_radians(),
+            "{} vs {u0}",
+            held.axis()
+        );
+    }
+}
+
+/// 30 s of holds in a straight at `pitch_deg`, heading 0.3 rad, the INS's attitude
+/// wobbling ±0.03° about north and east in turn; returns the hold's accepted and
+/// rejected rows, the held axis at the end and its across σ at the start and the end.
+fn wobbling_hold(pitch_deg: f64) -> (u64, u64, crate::held_axis::HeldAxis, [f64; 2], [f64; 2]) {
+    // Launched level (the launch heading is the first pipe's), then in the straight.
+    let mut ekf = Ekf::new(FilterConfig::default(), &run_config(), &level_north(0.0)).unwrap();
+    let c_bn = dcm_from_euler(0.2, pitch_deg.to_radians(), 0.3);
+    let mut nav = NavState {
+        c_bn,
+        v_ned_mps: c_bn * Vector3::x(),
+        ..level_north(0.0)
+    };
+    let (mut start, mut wobble) = (None, Vector3::zeros());
+    for k in 0..300 {
+        let about = if k % 4 < 2 { Vector3::x() } else { Vector3::y() };
+        let w = about * 0.03f64.to_radians() * if k % 2 == 0 { 1.0 } else { -1.0 };
+        // Turned from the last wobble to this one, on top of the filter's corrections.
+        nav.c_bn = pignav_core::attitude::dcm_from_rotation_vector(&(w - wobble)) * nav.c_bn;
+        wobble = w;
+        idle(&mut ekf, &mut nav, 0.1);
+        ekf.update_junction_hold(&nav, Phase::Straight { segment: 0 });
+        let c = ekf.feedback();
+        nav = nav.corrected(&c);
+        ekf.close_epoch(&nav);
+        let held = ekf.hold().unwrap().held_axis();
+        let s = axis_across_std(&ekf, &nav, &held);
+        assert!(s.iter().all(|v| v.is_finite() && *v > 0.0), "{s:?}");
+        start.get_or_insert(s);
+    }
+    let held = ekf.hold().unwrap().held_axis();
+    let h = ekf.stats().hold;
+    (
+        h.accepted,
+        h.rejected,
+        held,
+        start.unwrap(),
+        axis_across_std(&ekf, &nav, &held),
+    )
+}
+
 #[test]
 fn freeze_thaw_is_bit_identical() {
     let mut nav = level_north(1.0);
