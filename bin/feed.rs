@@ -90,7 +90,7 @@ pub fn feed(args: &FeedArgs, quiet: bool) -> Result<()> {
             FrameBody::EndOfRun(e) => e.sent,
             _ => [0; 3],
         };
-        println!(
+        crate::say(format_args!(
             "{} → {}: {sent} frames ({} imu, {} odometer, {} agm) in {wall_s:.2} s, {:.0} frames/s",
             args.input.display(),
             args.udp,
@@ -98,7 +98,7 @@ pub fn feed(args: &FeedArgs, quiet: bool) -> Result<()> {
             per_stream[1],
             per_stream[2],
             sent as f64 / wall_s.max(1e-9)
-        );
+        ))?;
     }
     Ok(())
 }

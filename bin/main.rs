@@ -129,6 +129,16 @@ fn init_logging(quiet: bool) {
         .init();
 }
 
+/// One line of a command's report on stdout. A reader that went away (`pignav score |
+/// head -1`) ends the report, not the program: println! panicked on the broken pipe.
+pub(crate) fn say(line: impl std::fmt::Display) -> Result<()> {
+    use std::io::Write;
+    match writeln!(std::io::stdout().lock(), "{line}") {
+        Err(e) if e.kind() != std::io::ErrorKind::BrokenPipe => Err(anyhow::Error::new(e).context("stdout")),
+        _ => Ok(()),
+    }
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
     init_logging(cli.quiet);
@@ -158,14 +168,14 @@ fn dispatch(cli: Cli) -> Result<()> {
             let s = pignav_sim::load_scenario(&scenario)?;
             let summary = pignav_sim::simulate(&s, seed, &out)?;
             if !cli.quiet {
-                println!("{summary}");
+                say(summary)?;
             }
             Ok(())
         }
         Command::Report { out, truth } => {
             let path = pignav_report::write_report(&out, truth.as_deref())?;
             if !cli.quiet {
-                println!("{}", path.display());
+                say(path.display())?;
             }
             Ok(())
         }
@@ -173,7 +183,7 @@ fn dispatch(cli: Cli) -> Result<()> {
             let score = pignav_score::score(&out, &truth)?;
             score.write_json(&out.join(pignav_core::runfolder::names::SCORE))?;
             if !cli.quiet {
-                println!("{score}");
+                say(score)?;
             }
             Ok(())
         }

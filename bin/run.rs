@@ -263,15 +263,15 @@ pub fn run(args: &RunArgs, quiet: bool) -> Result<()> {
     let imu_period_us = ctx.config.engine.epoch_s * 1e6;
     let latency_table = table(&rows, imu_period_us);
     if !quiet {
-        println!(
+        crate::say(format_args!(
             "{} → {} in {:.2} s ({:?} mode)",
             p.input.display(),
             p.out.display(),
             wall.as_secs_f64(),
             args.mode
-        );
-        print!("{latency_table}");
-        println!("{}", loss_line(&latency_dir.join("counters.csv")));
+        ))?;
+        crate::say(latency_table.trim_end())?;
+        crate::say(loss_line(&latency_dir.join("counters.csv")))?;
         if p.udp.is_some() {
             let ingest = topo
                 .stages
@@ -279,7 +279,7 @@ pub fn run(args: &RunArgs, quiet: bool) -> Result<()> {
                 .find(|s| s.kind == "ingest")
                 .map(|s| s.name.as_str());
             if let Some(line) = ingest.and_then(|i| crate::stages::live::summary_line(&latency_dir, i)) {
-                println!("{line}");
+                crate::say(line)?;
             }
         }
     }
@@ -357,7 +357,7 @@ pub fn demo(scenario: &str, seed: u64, keep: Option<&Path>, quiet: bool) -> Resu
     let sc = pignav_sim::load_scenario(scenario)?;
     let summary = pignav_sim::simulate(&sc, seed, &run_dir)?;
     if !quiet {
-        println!("simulated {scenario} (seed {seed}): {summary}");
+        crate::say(format_args!("simulated {scenario} (seed {seed}): {summary}"))?;
     }
     let args = RunArgs {
         pipeline: PipelineArgs {
@@ -378,9 +378,13 @@ pub fn demo(scenario: &str, seed: u64, keep: Option<&Path>, quiet: bool) -> Resu
     let score = pignav_score::score(&out_dir, &run_dir)?;
     score.write_json(&out_dir.join(names::SCORE))?;
     if !quiet {
-        println!("{score}");
+        crate::say(score)?;
         if keep.is_some() {
-            println!("run folder {}, results {}", run_dir.display(), out_dir.display());
+            crate::say(format_args!(
+                "run folder {}, results {}",
+                run_dir.display(),
+                out_dir.display()
+            ))?;
         }
     }
     Ok(())

@@ -794,3 +794,23 @@ fn processes_mode_names_the_failing_stage_once_as_threads_mode_does() {
     let want = format!("error: stage 'ingest': {}:2: ", run.join("agm.csv").display());
     assert!(first.starts_with(&want), "{}", r.stderr);
 }
+
+#[test]
+fn a_reader_that_goes_away_ends_the_report_not_the_program() {
+    // `pignav simulate … | head -0`: the summary line meets a closed pipe. println!
+    // panicked there (exit 101, "failed printing to stdout: Broken pipe").
+    let dir = tempfile::tempdir().unwrap();
+    let mut child = std::process::Command::new(PIGNAV)
+        .args(["simulate", "--scenario", "corridor", "--out"])
+        .arg(dir.path().join("run"))
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    drop(child.stdout.take());
+    let out = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{:?}: {stderr}", out.status);
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    assert!(dir.path().join("run/imu.csv").is_file());
+}
