@@ -235,8 +235,7 @@ mod tests {
             position_error_ned_m: Vector3::new(dr_m, 0.0, 0.0),
             velocity_error_ned_mps: Vector3::new(0.0, dv_mps, 0.0),
             attitude_error_rad: Vector3::zeros(),
-            gyro_bias_delta_rad_s: Vector3::zeros(),
-            accel_bias_delta_mps2: Vector3::zeros(),
+            ..Default::default()
         }
     }
 

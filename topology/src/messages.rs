@@ -384,9 +384,10 @@ pub struct CorrectionWire {
     pub velocity_error_ned_mps: [f64; 3],
     pub attitude_error_rad: [f64; 3],
     pub gyro_bias_delta_rad_s: [f64; 3],
+    pub gyro_scale_delta: [f64; 3],
     pub accel_bias_delta_mps2: [f64; 3],
 }
-const _: () = assert!(size_of::<CorrectionWire>() == size_of::<Header>() + 8 + 15 * 8);
+const _: () = assert!(size_of::<CorrectionWire>() == size_of::<Header>() + 8 + 18 * 8);
 
 impl CorrectionWire {
     pub fn new(header: Header, apply_epoch: u64, c: &NavCorrection) -> Self {
@@ -397,6 +398,7 @@ impl CorrectionWire {
             velocity_error_ned_mps: c.velocity_error_ned_mps.into(),
             attitude_error_rad: c.attitude_error_rad.into(),
             gyro_bias_delta_rad_s: c.gyro_bias_delta_rad_s.into(),
+            gyro_scale_delta: c.gyro_scale_delta.into(),
             accel_bias_delta_mps2: c.accel_bias_delta_mps2.into(),
         }
     }
@@ -406,6 +408,7 @@ impl CorrectionWire {
             velocity_error_ned_mps: Vector3::from(self.velocity_error_ned_mps),
             attitude_error_rad: Vector3::from(self.attitude_error_rad),
             gyro_bias_delta_rad_s: Vector3::from(self.gyro_bias_delta_rad_s),
+            gyro_scale_delta: Vector3::from(self.gyro_scale_delta),
             accel_bias_delta_mps2: Vector3::from(self.accel_bias_delta_mps2),
         }
     }
@@ -852,6 +855,7 @@ mod tests {
             velocity_error_ned_mps: Vector3::new(4.0, 5.0, 6.0),
             attitude_error_rad: Vector3::new(7.0, 8.0, 9.0),
             gyro_bias_delta_rad_s: Vector3::new(10.0, 11.0, 12.0),
+            gyro_scale_delta: Vector3::new(16.0, 17.0, 18.0),
             accel_bias_delta_mps2: Vector3::new(13.0, 14.0, 15.0),
         };
         let cw = CorrectionWire::new(Header::new(4, 0.0, 0), 6, &c);

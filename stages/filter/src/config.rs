@@ -41,6 +41,9 @@ pub struct FilterConfig {
     pub initial_velocity_std_mps: f64,
     /// Multiplier on the run.toml bias instability for the initial bias 1σ (turn-on bias).
     pub initial_bias_factor: f64,
+    /// 1σ of each gyro axis's scale error (ppm), estimated as a constant; run.toml has
+    /// no field for it. 0 leaves the scale states out of the estimate.
+    pub gyro_scale_std_ppm: f64,
     /// Zero-velocity update 1σ (m/s) while static.
     pub zupt_std_mps: f64,
     /// Extra 1σ (rad/s) on the zero-angular-rate update (vibration, Earth-rate model).
@@ -177,6 +180,7 @@ impl Default for FilterConfig {
             initial_tilt_std_deg: 1.0,
             initial_velocity_std_mps: 0.01,
             initial_bias_factor: 1.0,
+            gyro_scale_std_ppm: 0.0,
             zupt_std_mps: 0.005,
             zaru_extra_std_rad_s: 1e-5,
             odometer_interval_s: 0.5,
@@ -217,6 +221,17 @@ impl Default for FilterConfig {
 }
 
 impl FilterConfig {
+    /// The scale states' initial σ (ppm): `gyro_scale_std_ppm`, or when that is 0 a σ
+    /// they are parked at uncoupled (a zero variance would make P singular, and the
+    /// smoother inverts it).
+    pub fn gyro_scale_ppm_or_parked(&self) -> f64 {
+        if self.gyro_scale_std_ppm > 0.0 {
+            self.gyro_scale_std_ppm
+        } else {
+            1000.0
+        }
+    }
+
     /// Whether the wheels' lever arms are learnt rather than configured.
     pub fn learns_wheel_offsets(&self) -> bool {
         self.wheel_offset_calibration && self.wheel_lever_arms_m.is_empty()
@@ -267,6 +282,12 @@ impl FilterConfig {
                     "must be in [0, epoch_s = {}], got {}",
                     self.epoch_s, self.propagate_interval_s
                 ),
+            );
+        }
+        if !(self.gyro_scale_std_ppm.is_finite() && (0.0..=1e5).contains(&self.gyro_scale_std_ppm)) {
+            return bad(
+                "gyro_scale_std_ppm",
+                &format!("must be in [0, 100000] ppm, got {}", self.gyro_scale_std_ppm),
             );
         }
         if !(self.gate_probability > 0.0 && self.gate_probability < 1.0) {

@@ -159,6 +159,9 @@ pub(crate) struct PropAccum {
     pub(crate) samples: usize,
     pub(crate) f_ned_dt: [f64; 3],
     pub(crate) c_dt: [f64; 9],
+    /// Σ C_b^n diag(Δθ) (absent in older snapshots).
+    #[serde(default)]
+    pub(crate) c_dtheta: [f64; 9],
 }
 
 /// Sums of body velocity and compensated angle over an interval (NHC, ZARU, odometer).
@@ -653,6 +656,9 @@ impl Ekf {
         d[CLONE + 1] = d[CLONE];
         d[MIS] = cfg.imu_pitch_misalignment_std_deg.to_radians().powi(2);
         d[MIS + 1] = cfg.imu_yaw_misalignment_std_deg.to_radians().powi(2);
+        for i in 0..3 {
+            d[SG + i] = (cfg.gyro_scale_ppm_or_parked() * 1e-6).powi(2);
+        }
         let p = Matrix::from_diagonal(&Vector::from_column_slice(&d));
         let cfg_gate = cfg.gate_probability;
         let mut ekf = Self {
@@ -789,6 +795,12 @@ impl Ekf {
         for (s, v) in a.c_dt.iter_mut().zip(c.iter()) {
             *s += v * inc.dt_s;
         }
+        // Column j of C diag(Δθ) is Δθ_j times C's column j (column-major storage).
+        for (j, col) in a.c_dtheta.chunks_exact_mut(3).enumerate() {
+            for (s, v) in col.iter_mut().zip(c.column(j).iter()) {
+                *s += v * inc.dtheta_rad[j];
+            }
+        }
         // The step's body-frame displacement is the trapezoid of the body velocities at its
         // two ends, each in its own attitude: the end velocity alone put the INS half a
         // sample ahead of the wheels (a·dt/2 of speed), and both in the end attitude give
@@ -838,6 +850,7 @@ impl Ekf {
             // Not used by the coast's F (no specific force is integrated).
             f_ned_mps2: Vector3::zeros(),
             c_bn: nav.c_bn,
+            c_bn_diag_rate: Matrix3::zeros(),
         };
         let f = coast_matrix(&lin, &self.bias);
         // The turn the coast extrapolated across the axis: its increment less the
@@ -920,6 +933,12 @@ impl Ekf {
             v_ned_mps: n.v_ned_mps,
             f_ned_mps2: Vector3::from(a.f_ned_dt) / a.dt_s,
             c_bn: Matrix3::from_column_slice(&a.c_dt) / a.dt_s,
+            // Unestimated scale states stay parked: nothing couples them.
+            c_bn_diag_rate: if self.cfg.gyro_scale_std_ppm > 0.0 {
+                Matrix3::from_column_slice(&a.c_dtheta) / a.dt_s
+            } else {
+                Matrix3::zeros()
+            },
         };
         let f = system_matrix(&lin, &self.bias);
         self.propagate_over(&f, a.dt_s, None);
@@ -1867,6 +1886,7 @@ impl Ekf {
             velocity_error_ned_mps: v3(VEL),
             attitude_error_rad: v3(ATT),
             gyro_bias_delta_rad_s: v3(BG),
+            gyro_scale_delta: v3(SG),
             accel_bias_delta_mps2: v3(BA),
         }
     }

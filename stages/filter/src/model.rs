@@ -6,12 +6,13 @@
 //! typos, so they are not used). With C_est = (I + [ψ×]) C, est − true errors and residual
 //! sensor errors δω = ω̂ − ω = b_g, δf = b_a:
 //!
-//! - ψ̇  = −ω_in × ψ + C b_g − δω_in                   (Groves eq. 14.64)
+//! - ψ̇  = −ω_in × ψ + C (b_g + s ⊙ ω_ib) − δω_in       (Groves eq. 14.64, with the
+//!   gyro scale error s of eq. 4.17 in δω)
 //! - δv̇ = −[fⁿ×] ψ + C b_a + δg − (2ω_ie + ω_en) × δv − (2δω_ie + δω_en) × v  (Groves eq. 14.65)
 //! - δṙ = δv + (terms of order v/R, from differentiating the curvilinear definitions)
 //! - ḃ = −b/τ + w, with w of strength 2σ²/τ (first-order Gauss–Markov; chapter eq. 4)
 
-use crate::state::{Matrix, ATT, BA, BG, N, POS, VEL};
+use crate::state::{Matrix, ATT, BA, BG, N, POS, SG, VEL};
 use nalgebra::{Matrix2x3, Matrix3, Vector3};
 use pignav_core::attitude::skew;
 use pignav_core::earth;
@@ -26,6 +27,9 @@ pub struct Linearization {
     pub f_ned_mps2: Vector3<f64>,
     /// Mean C_b^n over the interval.
     pub c_bn: Matrix3<f64>,
+    /// Mean C_b^n diag(ω_ib^b) over the interval (rad/s): how the gyro scale errors
+    /// turn the attitude. Summed per sample, since the PIG rolls under it.
+    pub c_bn_diag_rate: Matrix3<f64>,
 }
 
 /// Gauss–Markov correlation times (s) of the bias states.
@@ -104,6 +108,7 @@ pub fn system_matrix(lin: &Linearization, bias: &BiasModel) -> Matrix {
     put(ATT, VEL, &(-d_wen_dv));
     put(ATT, ATT, &(-skew(&(w_ie + w_en))));
     put(ATT, BG, &lin.c_bn);
+    put(ATT, SG, &lin.c_bn_diag_rate);
     for i in 0..3 {
         f[(BG + i, BG + i)] = -1.0 / bias.gyro_tau_s;
         f[(BA + i, BA + i)] = -1.0 / bias.accel_tau_s;

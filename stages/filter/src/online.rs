@@ -24,7 +24,7 @@ use crate::ekf::{Ekf, Standstill};
 use crate::junction::{JunctionSpan, Phase, SegmentTracker};
 use crate::odometer::{distances_ahead, epoch_wheels, stood_still, EpochWheels, GAP_SLACK_S};
 use crate::record::EpochRecord;
-use crate::state::{Vector, ATT, BA, BG, POS, VEL};
+use crate::state::{Vector, ATT, BA, BG, POS, SG, VEL};
 use crate::{FilterConfig, FilterError};
 use nalgebra::Vector3;
 use pignav_core::imu::ImuIncrement;
@@ -137,6 +137,7 @@ fn correction_of(v: &Vector) -> NavCorrection {
         velocity_error_ned_mps: v3(VEL),
         attitude_error_rad: v3(ATT),
         gyro_bias_delta_rad_s: v3(BG),
+        gyro_scale_delta: v3(SG),
         accel_bias_delta_mps2: v3(BA),
     }
 }
@@ -148,6 +149,7 @@ fn vector_of(c: &NavCorrection) -> Vector {
         (VEL, c.velocity_error_ned_mps),
         (ATT, c.attitude_error_rad),
         (BG, c.gyro_bias_delta_rad_s),
+        (SG, c.gyro_scale_delta),
         (BA, c.accel_bias_delta_mps2),
     ] {
         v.fixed_rows_mut::<3>(at).copy_from(&x);

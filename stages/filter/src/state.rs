@@ -7,8 +7,8 @@ use nalgebra::{SMatrix, SVector};
 /// Odometer wheels whose scale factor is in the state.
 pub const MAX_FILTER_WHEELS: usize = 4;
 /// Error-state dimension: 15 INS + wheel scales + 2 clone states (pitch, heading hold) +
-/// 2 IMU-to-pipe misalignment angles.
-pub const N: usize = 15 + MAX_FILTER_WHEELS + 2 + 2;
+/// 2 IMU-to-pipe misalignment angles + 3 gyro scale errors.
+pub const N: usize = 15 + MAX_FILTER_WHEELS + 2 + 2 + 3;
 
 /// δr NED (m).
 pub const POS: usize = 0;
@@ -29,6 +29,11 @@ pub const CLONE: usize = 15 + MAX_FILTER_WHEELS;
 /// of the axis in the body frame, which points along (1, yaw, −pitch) to first order. The
 /// non-holonomic constraint holds along the axis, not along the IMU's x.
 pub const MIS: usize = CLONE + 2;
+/// Residual gyro scale error per body axis (relative) left in the compensated rates:
+/// ω̂ = (1 + s) ⊙ ω + b_g. Datasheet MEMS scale errors are 10²–10³ ppm, which run.toml
+/// cannot state (`gyro_scale_std_ppm` in pignav.toml); in a PIG that rolls all the time
+/// the x axis sees most of it.
+pub const SG: usize = MIS + 2;
 
 pub type Vector = SVector<f64, N>;
 pub type Matrix = SMatrix<f64, N, N>;

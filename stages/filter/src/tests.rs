@@ -156,6 +156,57 @@ fn transition_matches_numerical_jacobian_of_the_strapdown() {
 }
 
 #[test]
+fn the_gyro_scale_columns_of_the_transition_match_the_strapdown() {
+    // The same 1 s as above with the scale states estimated: a strapdown whose compensated
+    // rates are (1 + s_j) times the truth's on axis j, against Φ's column SG + j.
+    let base = moving_state();
+    let (dt, steps, eps) = (0.0025, 400, 1e-3);
+    let eps_row = [1.0, 1.0, 1.0, 0.01, 0.01, 0.01, 1e-4, 1e-4, 1e-4];
+    let cfg = FilterConfig {
+        propagate_interval_s: 0.0,
+        epoch_s: dt * steps as f64,
+        gyro_scale_std_ppm: 1000.0,
+        ..FilterConfig::default()
+    };
+    let mut ekf = Ekf::new(cfg, &run_config(), &base).unwrap();
+    let mut truth = Strapdown::new(base, StrapdownConfig::default());
+    let incs: Vec<ImuIncrement> = (1..=steps)
+        .map(|k| increment(base.t_s + k as f64 * dt, dt))
+        .collect();
+    for inc in &incs {
+        truth.step(inc);
+        ekf.predict_strapdown(&truth);
+    }
+    let rec = ekf.close_epoch(truth.state());
+    let scaled = |s: f64, j: usize| {
+        let mut sd = Strapdown::new(base, StrapdownConfig::default());
+        // Compensated = raw / scale: a scale estimate 1/(1 + s) leaves (1 + s) ω.
+        let mut c = NavCorrection::default();
+        c.gyro_scale_delta[j] = 1.0 / (1.0 + s) - 1.0;
+        sd.apply_correction(&c);
+        for inc in &incs {
+            sd.step(inc);
+        }
+        error_15(&sd, &truth)
+    };
+    for j in 0..3 {
+        let (ep, em) = (scaled(eps, j), scaled(-eps, j));
+        for i in 0..9 {
+            let numeric = (ep[i] - em[i]) / (2.0 * eps);
+            let d = (numeric - rec.phi[(i, SG + j)]) * eps / eps_row[i];
+            assert!(
+                d.abs() < 1e-3,
+                "Φ[{i},SG+{j}] filter {} vs numeric {numeric} (scaled diff {d})",
+                rec.phi[(i, SG + j)]
+            );
+        }
+        // Attitude responds at first order: ~0.2 rad/s × 1 s × 1e-3 on the z axis.
+        assert!(rec.phi.fixed_view::<3, 1>(ATT, SG + j).norm() > 1e-2, "{j}");
+    }
+    assert_eq!(rec.phi[(SG, SG)], 1.0, "a constant");
+}
+
+#[test]
 fn euler_sensitivity_matches_finite_differences() {
     let c = dcm_from_euler(0.7, 0.4, -2.0);
     let he = crate::model::euler_sensitivity(&c);
@@ -897,6 +948,7 @@ fn sparse_propagation_is_bit_identical_to_the_reference_product() {
         v_ned_mps: nav.v_ned_mps,
         f_ned_mps2: Vector3::new(0.4, -0.2, -9.8),
         c_bn: nav.c_bn,
+        c_bn_diag_rate: nav.c_bn * Matrix3::from_diagonal(&Vector3::new(0.05, -0.02, 0.2)),
     };
     let bias = crate::model::BiasModel {
         gyro_tau_s: 300.0,
@@ -1028,6 +1080,21 @@ fn a_propagation_interval_outside_zero_to_the_epoch_is_refused() {
         assert!(
             e.contains("propagate_interval_s") && e.contains("must be in [0, epoch_s = 0.1]"),
             "{e}"
+        );
+    }
+}
+
+#[test]
+fn a_gyro_scale_sigma_that_is_no_ppm_figure_is_refused() {
+    for v in [-1.0, 2e5, f64::NAN, f64::INFINITY] {
+        let cfg = FilterConfig {
+            gyro_scale_std_ppm: v,
+            ..FilterConfig::default()
+        };
+        let e = cfg.validate().unwrap_err().to_string();
+        assert_eq!(
+            e,
+            format!("filter.gyro_scale_std_ppm: must be in [0, 100000] ppm, got {v}")
         );
     }
 }

@@ -82,6 +82,8 @@ pub struct NavCorrection {
     pub velocity_error_ned_mps: Vector3<f64>,
     pub attitude_error_rad: Vector3<f64>,
     pub gyro_bias_delta_rad_s: Vector3<f64>,
+    /// Relative: the running gyro scale estimate is multiplied by (1 + δ) per axis.
+    pub gyro_scale_delta: Vector3<f64>,
     pub accel_bias_delta_mps2: Vector3<f64>,
 }
 
@@ -111,6 +113,7 @@ impl NavCorrection {
             self.velocity_error_ned_mps,
             self.attitude_error_rad,
             self.gyro_bias_delta_rad_s,
+            self.gyro_scale_delta,
             self.accel_bias_delta_mps2,
         ]
         .iter()

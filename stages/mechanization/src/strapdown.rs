@@ -165,6 +165,8 @@ pub struct Strapdown {
     config: StrapdownConfig,
     state: NavState,
     gyro_bias_rad_s: Vector3<f64>,
+    /// Running gyro scale estimate per axis: raw − bias = scale ⊙ true (1 = none).
+    gyro_scale: Vector3<f64>,
     accel_bias_mps2: Vector3<f64>,
     /// The last increment after bias compensation.
     last: Option<ImuIncrement>,
@@ -189,6 +191,7 @@ impl Strapdown {
             config,
             state: initial,
             gyro_bias_rad_s: Vector3::zeros(),
+            gyro_scale: Vector3::repeat(1.0),
             accel_bias_mps2: Vector3::zeros(),
             last: None,
             history_valid: false,
@@ -230,6 +233,11 @@ impl Strapdown {
         self.accel_bias_mps2
     }
 
+    /// The running gyro scale estimate per axis (raw − bias = scale ⊙ true).
+    pub fn gyro_scale(&self) -> Vector3<f64> {
+        self.gyro_scale
+    }
+
     /// The last increment after bias compensation (the filter needs f^b and ω^b for its F
     /// matrix). `None` before the first accepted increment.
     pub fn last_compensated(&self) -> Option<&ImuIncrement> {
@@ -267,7 +275,7 @@ impl Strapdown {
         let comp = ImuIncrement {
             t_s: inc.t_s,
             dt_s: inc.dt_s,
-            dtheta_rad: inc.dtheta_rad - self.gyro_bias_rad_s * inc.dt_s,
+            dtheta_rad: (inc.dtheta_rad - self.gyro_bias_rad_s * inc.dt_s).component_div(&self.gyro_scale),
             dv_mps: inc.dv_mps - self.accel_bias_mps2 * inc.dt_s,
         };
         if let Some(until) = self.relevel_until_t_s {
@@ -536,6 +544,9 @@ impl Strapdown {
         }
         self.state = self.state.corrected(c);
         self.gyro_bias_rad_s += c.gyro_bias_delta_rad_s;
+        // Multiplied, not added: a zero delta leaves the estimate exactly as it was.
+        self.gyro_scale
+            .component_mul_assign(&(Vector3::repeat(1.0) + c.gyro_scale_delta));
         self.accel_bias_mps2 += c.accel_bias_delta_mps2;
     }
 
@@ -555,6 +566,7 @@ impl Strapdown {
                 [s.c_bn[(2, 0)], s.c_bn[(2, 1)], s.c_bn[(2, 2)]],
             ],
             gyro_bias_rad_s: self.gyro_bias_rad_s.into(),
+            gyro_scale: self.gyro_scale.into(),
             accel_bias_mps2: self.accel_bias_mps2.into(),
             last_compensated: self.last.map(|i| IncrementSnapshot {
                 t_s: i.t_s,
@@ -590,6 +602,7 @@ impl Strapdown {
             config: s.config.clone(),
             state,
             gyro_bias_rad_s: s.gyro_bias_rad_s.into(),
+            gyro_scale: s.gyro_scale.into(),
             accel_bias_mps2: s.accel_bias_mps2.into(),
             last: s.last_compensated.as_ref().map(|i| ImuIncrement {
                 t_s: i.t_s,
@@ -607,6 +620,10 @@ impl Strapdown {
             relevel_pitch: s.relevel_pitch,
         }
     }
+}
+
+fn unit_scale() -> [f64; 3] {
+    [1.0; 3]
 }
 
 /// (C̄ − I) Δv with C̄ = ∫₀¹ exp(s[Δθ×]) ds = I + (1−cos a)/a² [Δθ×] + (1 − sin a / a)/a² [Δθ×]²,
@@ -651,6 +668,9 @@ pub struct StrapdownSnapshot {
     /// C_b^n, row-major.
     pub c_bn_rows: [[f64; 3]; 3],
     pub gyro_bias_rad_s: [f64; 3],
+    /// Absent in older snapshots: no scale estimated.
+    #[serde(default = "unit_scale")]
+    pub gyro_scale: [f64; 3],
     pub accel_bias_mps2: [f64; 3],
     pub last_compensated: Option<IncrementSnapshot>,
     pub history_valid: bool,
