@@ -221,11 +221,16 @@ impl Default for FilterConfig {
 }
 
 impl FilterConfig {
+    /// Whether the gyro scale states are estimated (`gyro_scale_std_ppm` > 0).
+    pub fn estimates_gyro_scale(&self) -> bool {
+        self.gyro_scale_std_ppm > 0.0
+    }
+
     /// The scale states' initial σ (ppm): `gyro_scale_std_ppm`, or when that is 0 a σ
     /// they are parked at uncoupled (a zero variance would make P singular, and the
     /// smoother inverts it).
     pub fn gyro_scale_ppm_or_parked(&self) -> f64 {
-        if self.gyro_scale_std_ppm > 0.0 {
+        if self.estimates_gyro_scale() {
             self.gyro_scale_std_ppm
         } else {
             1000.0

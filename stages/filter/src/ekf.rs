@@ -796,9 +796,12 @@ impl Ekf {
             *s += v * inc.dt_s;
         }
         // Column j of C diag(Δθ) is Δθ_j times C's column j (column-major storage).
-        for (j, col) in a.c_dtheta.chunks_exact_mut(3).enumerate() {
-            for (s, v) in col.iter_mut().zip(c.column(j).iter()) {
-                *s += v * inc.dtheta_rad[j];
+        // Unestimated scale states stay parked: nothing couples them.
+        if self.cfg.estimates_gyro_scale() {
+            for (j, col) in a.c_dtheta.chunks_exact_mut(3).enumerate() {
+                for (s, v) in col.iter_mut().zip(c.column(j).iter()) {
+                    *s += v * inc.dtheta_rad[j];
+                }
             }
         }
         // The step's body-frame displacement is the trapezoid of the body velocities at its
@@ -933,12 +936,7 @@ impl Ekf {
             v_ned_mps: n.v_ned_mps,
             f_ned_mps2: Vector3::from(a.f_ned_dt) / a.dt_s,
             c_bn: Matrix3::from_column_slice(&a.c_dt) / a.dt_s,
-            // Unestimated scale states stay parked: nothing couples them.
-            c_bn_diag_rate: if self.cfg.gyro_scale_std_ppm > 0.0 {
-                Matrix3::from_column_slice(&a.c_dtheta) / a.dt_s
-            } else {
-                Matrix3::zeros()
-            },
+            c_bn_diag_rate: Matrix3::from_column_slice(&a.c_dtheta) / a.dt_s,
         };
         let f = system_matrix(&lin, &self.bias);
         self.propagate_over(&f, a.dt_s, None);
