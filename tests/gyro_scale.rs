@@ -33,6 +33,19 @@ fn gyro_scale_states_take_out_the_turns_that_unstated_scale_errors_put_in() {
     std::fs::write(&cfg, "[filter]\ngyro_scale_std_ppm = 1000.0\n").unwrap();
     let blind = smoothed_landmark_mean_m(&run, &dir.path().join("blind"), None);
     let estimated = smoothed_landmark_mean_m(&run, &dir.path().join("estimated"), Some(&cfg));
+    // The scale goes back to the mechanization on the correction edge: as processes over
+    // shared memory the bytes are those of threads mode.
+    let _g = serial();
+    let processes = dir.path().join("processes");
+    let cfg_arg = cfg.display().to_string();
+    run_ok(
+        &run,
+        &processes,
+        "processes",
+        &["--quiet", "--config", &cfg_arg],
+        Duration::from_secs(60),
+    );
+    assert_same_results(&dir.path().join("estimated"), &processes, "processes vs threads");
     eprintln!("smoothed landmark mean: scale not estimated {blind:.3} m, estimated {estimated:.3} m");
     // The corridor's EKF/PJ/RTS without scale errors: 0.085 m mean over 20 seeds.
     assert!(estimated < 0.6 * blind, "{estimated} vs {blind}");
