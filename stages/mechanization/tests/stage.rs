@@ -209,6 +209,36 @@ fn bias_feedback_compensates_later_increments() {
 }
 
 #[test]
+fn scale_feedback_compensates_later_increments() {
+    // An IMU whose gyros read (1 + k) times the rate, with the scale fed back in two
+    // halves (multiplied: (1 + δ₁)(1 + δ₂) = 1 + k), navigates like the clean IMU.
+    let k = Vector3::new(2e-3, -1e-3, 5e-4);
+    let mut g = generator();
+    let mut clean = Strapdown::new(g.truth(), StrapdownConfig::default());
+    let mut scaled = Strapdown::new(g.truth(), StrapdownConfig::default());
+    let half = k.map(|k: f64| (1.0 + k).sqrt() - 1.0);
+    for _ in 0..2 {
+        scaled.apply_correction(&NavCorrection {
+            gyro_scale_delta: half,
+            ..Default::default()
+        });
+    }
+    assert!((scaled.gyro_scale() - k.add_scalar(1.0)).norm() < 1e-15);
+    for _ in 0..4000 {
+        let inc = g.next(DT_S);
+        clean.step(&inc);
+        scaled.step(&ImuIncrement {
+            dtheta_rad: inc.dtheta_rad.component_mul(&k.add_scalar(1.0)),
+            ..inc
+        });
+    }
+    let (a, b) = (clean.state(), scaled.state());
+    let (eh, _) = common::position_error_m(a, b);
+    assert!(eh < 1e-9, "{eh}");
+    assert!((a.c_bn - b.c_bn).norm() < 1e-12);
+}
+
+#[test]
 fn freeze_thaw_continues_bit_identically() {
     let mut g = generator();
     let cfg = StrapdownConfig {
