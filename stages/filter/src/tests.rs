@@ -90,20 +90,15 @@ fn perturbed(base: &NavState, delta: &[f64; 15]) -> Strapdown {
     sd
 }
 
-#[test]
-fn transition_matches_numerical_jacobian_of_the_strapdown() {
-    // Propagate 1 s at 400 Hz; Φ from the filter (propagated every sample) against central
-    // differences of the mechanization, column by column, in units of each perturbation.
+/// 1 s at 400 Hz from [`moving_state`] through the strapdown and a filter of `cfg`
+/// propagated every sample, one epoch: its record, the strapdown and the increments.
+fn one_second_epoch(cfg: FilterConfig) -> (EpochRecord, Strapdown, Vec<ImuIncrement>) {
     let base = moving_state();
-    let dt = 0.0025;
-    let steps = 400;
-    let eps = [
-        1.0, 1.0, 1.0, 0.01, 0.01, 0.01, 1e-4, 1e-4, 1e-4, 1e-5, 1e-5, 1e-5, 1e-3, 1e-3, 1e-3,
-    ];
+    let (dt, steps) = (0.0025, 400);
     let cfg = FilterConfig {
         propagate_interval_s: 0.0,
         epoch_s: dt * steps as f64,
-        ..FilterConfig::default()
+        ..cfg
     };
     let mut ekf = Ekf::new(cfg, &run_config(), &base).unwrap();
     let mut truth = Strapdown::new(base, StrapdownConfig::default());
@@ -116,7 +111,20 @@ fn transition_matches_numerical_jacobian_of_the_strapdown() {
         due = ekf.predict_strapdown(&truth);
     }
     assert!(due, "an epoch is due after epoch_s");
-    let rec = ekf.close_epoch(truth.state());
+    (ekf.close_epoch(truth.state()), truth, incs)
+}
+
+#[test]
+fn transition_matches_numerical_jacobian_of_the_strapdown() {
+    // Propagate 1 s at 400 Hz; Φ from the filter (propagated every sample) against central
+    // differences of the mechanization, column by column, in units of each perturbation.
+    let base = moving_state();
+    let eps = [
+        1.0, 1.0, 1.0, 0.01, 0.01, 0.01, 1e-4, 1e-4, 1e-4, 1e-5, 1e-5, 1e-5, 1e-3, 1e-3, 1e-3,
+    ];
+    let (rec, truth, incs) = one_second_epoch(FilterConfig::default());
+    let dt = incs[0].dt_s;
+    let steps = incs.len();
     let mut worst = 0.0f64;
     for j in 0..15 {
         let mut plus = [0.0; 15];
@@ -160,24 +168,12 @@ fn the_gyro_scale_columns_of_the_transition_match_the_strapdown() {
     // The same 1 s as above with the scale states estimated: a strapdown whose compensated
     // rates are (1 + s_j) times the truth's on axis j, against Φ's column SG + j.
     let base = moving_state();
-    let (dt, steps, eps) = (0.0025, 400, 1e-3);
+    let eps = 1e-3;
     let eps_row = [1.0, 1.0, 1.0, 0.01, 0.01, 0.01, 1e-4, 1e-4, 1e-4];
-    let cfg = FilterConfig {
-        propagate_interval_s: 0.0,
-        epoch_s: dt * steps as f64,
+    let (rec, truth, incs) = one_second_epoch(FilterConfig {
         gyro_scale_std_ppm: 1000.0,
         ..FilterConfig::default()
-    };
-    let mut ekf = Ekf::new(cfg, &run_config(), &base).unwrap();
-    let mut truth = Strapdown::new(base, StrapdownConfig::default());
-    let incs: Vec<ImuIncrement> = (1..=steps)
-        .map(|k| increment(base.t_s + k as f64 * dt, dt))
-        .collect();
-    for inc in &incs {
-        truth.step(inc);
-        ekf.predict_strapdown(&truth);
-    }
-    let rec = ekf.close_epoch(truth.state());
+    });
     let scaled = |s: f64, j: usize| {
         let mut sd = Strapdown::new(base, StrapdownConfig::default());
         // Compensated = raw / scale: a scale estimate 1/(1 + s) leaves (1 + s) ω.
