@@ -1879,14 +1879,7 @@ impl Ekf {
         }
         self.correction_sum += x;
         self.x = Vector::zeros();
-        NavCorrection {
-            position_error_ned_m: v3(POS),
-            velocity_error_ned_mps: v3(VEL),
-            attitude_error_rad: v3(ATT),
-            gyro_bias_delta_rad_s: v3(BG),
-            gyro_scale_delta: v3(SG),
-            accel_bias_delta_mps2: v3(BA),
-        }
+        correction_of_state(&x)
     }
 
     /// Ends the epoch: `nav` is the nominal state after the feedback was applied. Returns

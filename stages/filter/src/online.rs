@@ -24,9 +24,8 @@ use crate::ekf::{Ekf, Standstill};
 use crate::junction::{JunctionSpan, Phase, SegmentTracker};
 use crate::odometer::{distances_ahead, epoch_wheels, stood_still, EpochWheels, GAP_SLACK_S};
 use crate::record::EpochRecord;
-use crate::state::{Vector, ATT, BA, BG, POS, SG, VEL};
+use crate::state::{correction_of_state, state_of_correction, Vector};
 use crate::{FilterConfig, FilterError};
-use nalgebra::Vector3;
 use pignav_core::imu::ImuIncrement;
 use pignav_core::runfolder::{AgmRecord, OdometerRecord, RunConfig, MAX_WHEELS};
 use pignav_mechanization::{NavCorrection, NavState, PreparedCorrection};
@@ -112,7 +111,7 @@ impl FeedbackOffset {
         let error = Vector::zeros();
         Self {
             error,
-            correction: PreparedCorrection::new(correction_of(&error)),
+            correction: PreparedCorrection::new(correction_of_state(&error)),
         }
     }
 
@@ -122,39 +121,12 @@ impl FeedbackOffset {
 
     fn set(&mut self, error: Vector) {
         self.error = error;
-        self.correction = PreparedCorrection::new(correction_of(&error));
+        self.correction = PreparedCorrection::new(correction_of_state(&error));
     }
 
     fn correction(&self) -> &PreparedCorrection {
         &self.correction
     }
-}
-
-fn correction_of(v: &Vector) -> NavCorrection {
-    let v3 = |i: usize| Vector3::new(v[i], v[i + 1], v[i + 2]);
-    NavCorrection {
-        position_error_ned_m: v3(POS),
-        velocity_error_ned_mps: v3(VEL),
-        attitude_error_rad: v3(ATT),
-        gyro_bias_delta_rad_s: v3(BG),
-        gyro_scale_delta: v3(SG),
-        accel_bias_delta_mps2: v3(BA),
-    }
-}
-
-fn vector_of(c: &NavCorrection) -> Vector {
-    let mut v = Vector::zeros();
-    for (at, x) in [
-        (POS, c.position_error_ned_m),
-        (VEL, c.velocity_error_ned_mps),
-        (ATT, c.attitude_error_rad),
-        (BG, c.gyro_bias_delta_rad_s),
-        (SG, c.gyro_scale_delta),
-        (BA, c.accel_bias_delta_mps2),
-    ] {
-        v.fixed_rows_mut::<3>(at).copy_from(&x);
-    }
-    v
 }
 
 impl OnlineFilter {
@@ -383,7 +355,7 @@ impl OnlineFilter {
         self.unapplied.push_back((epoch, a));
         out.push(FilterOutput::Correction {
             epoch,
-            correction: correction_of(&a),
+            correction: correction_of_state(&a),
         });
     }
 
@@ -459,7 +431,7 @@ impl OnlineFilter {
             return;
         };
         let c = ekf.feedback();
-        self.offset.set(self.offset.error() + vector_of(&c));
+        self.offset.set(self.offset.error() + state_of_correction(&c));
         let after = mech.corrected_by(self.offset.correction());
         let record = ekf.close_epoch(&after);
         // The offset is an error like any other: it propagates with the epoch's Φ.

@@ -3,6 +3,7 @@
 //! compensated measurements (true minus the running estimate), so feedback adds them.
 
 use nalgebra::{SMatrix, SVector};
+use pignav_mechanization::NavCorrection;
 
 /// Odometer wheels whose scale factor is in the state.
 pub const MAX_FILTER_WHEELS: usize = 4;
@@ -38,6 +39,35 @@ pub const SG: usize = MIS + 2;
 pub type Vector = SVector<f64, N>;
 pub type Matrix = SMatrix<f64, N, N>;
 pub type Row = nalgebra::SMatrix<f64, 1, N>;
+
+/// The feedback that removes the error state `v` (its navigation and IMU parts).
+pub fn correction_of_state(v: &Vector) -> NavCorrection {
+    let v3 = |i: usize| nalgebra::Vector3::new(v[i], v[i + 1], v[i + 2]);
+    NavCorrection {
+        position_error_ned_m: v3(POS),
+        velocity_error_ned_mps: v3(VEL),
+        attitude_error_rad: v3(ATT),
+        gyro_bias_delta_rad_s: v3(BG),
+        gyro_scale_delta: v3(SG),
+        accel_bias_delta_mps2: v3(BA),
+    }
+}
+
+/// Inverse of [`correction_of_state`] (the other states zero).
+pub fn state_of_correction(c: &NavCorrection) -> Vector {
+    let mut v = Vector::zeros();
+    for (at, x) in [
+        (POS, c.position_error_ned_m),
+        (VEL, c.velocity_error_ned_mps),
+        (ATT, c.attitude_error_rad),
+        (BG, c.gyro_bias_delta_rad_s),
+        (SG, c.gyro_scale_delta),
+        (BA, c.accel_bias_delta_mps2),
+    ] {
+        v.fixed_rows_mut::<3>(at).copy_from(&x);
+    }
+    v
+}
 
 /// Column-major copy of a fixed matrix, for serde snapshots and spill files.
 pub fn matrix_to_vec(m: &Matrix) -> Vec<f64> {
