@@ -101,6 +101,7 @@ fn min_feedback_delay(config: &PignavConfig) -> u64 {
 
 fn context(args: &PipelineArgs, topo: &Topology) -> Result<StageContext> {
     let mut run = RunFolder::open(&args.input)?;
+    run.check_headers(args.udp.is_none())?;
     // Every stage process opens the folder and cuts the period alike. Live, the sensor
     // stream is not there yet to check: run.toml and the wheels are taken at their word.
     let early_launch = match args.udp {
@@ -318,6 +319,7 @@ pub fn pin_to_cpus(cpus: &[usize]) -> Result<()> {
 
 /// One stage as its own process (launched by the supervisor of `pignav run`).
 pub fn stage(args: &StageArgs) -> i32 {
+    pignav_core::runfolder::mute_ignored_column_warnings();
     let go = || -> Result<i32> {
         let topo = topology(&args.pipeline)?;
         let ctx = context(&args.pipeline, &topo)?;

@@ -170,7 +170,7 @@ fn missing_column() {
         write(r, "imu.csv", &l);
     });
     c.fails_with(&format!(
-        "error: stage 'ingest': {}:1: header is 't,gx,gy,gz,ax,ay', expected 't,gx,gy,gz,ax,ay,az' or 't,dthx,dthy,dthz,dvx,dvy,dvz'",
+        "error: {}:1: header is 't,gx,gy,gz,ax,ay', expected 't,gx,gy,gz,ax,ay,az' or 't,dthx,dthy,dthz,dvx,dvy,dvz'",
         c.p("imu.csv")
     ));
 }
@@ -751,7 +751,7 @@ fn a_bad_scenario_and_a_bad_result_file_say_so_once() {
         ]),
         format!(
             "error: {}:1: header is 't,x', expected \
-             't,distance,lat,lon,h,vn,ve,vd,roll,pitch,heading,std_n,std_e,std_d'\n",
+             't,distance,lat,lon,h,vn,ve,vd,roll,pitch,heading,std_n,std_e,std_d': no column 'distance'\n",
             out_dir.join("trajectory.csv").display()
         )
     );

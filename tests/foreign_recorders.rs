@@ -64,6 +64,61 @@ fn a_recorders_own_csv_dialect_gives_the_same_bytes() {
     assert_same_results(&ours, &theirs, "foreign CSV dialect vs our simulator's");
 }
 
+/// Reverses the columns of a CSV line and appends `extra` (the header gets `extra_names`).
+fn reverse_and_extend(i: usize, line: &str, extra_names: &str, extra: &str) -> String {
+    let mut fields: Vec<&str> = line.split(',').collect();
+    fields.reverse();
+    let tail = if i == 0 { extra_names } else { extra };
+    format!("{},{tail}\n", fields.join(","))
+}
+
+#[test]
+fn a_recorders_column_order_and_own_columns_give_the_same_bytes() {
+    // Every sensor file with its columns in reverse order and columns of the recorder's
+    // own (a temperature, a wheel speed, a surveyor, a finding's depth and comment): the
+    // contract's columns are found by name, the others named once and ignored.
+    let dir = tempfile::tempdir().unwrap();
+    let run = simulate(dir.path(), "e2e_scenario.toml", 22);
+    let foreign = dir.path().join("foreign_run");
+    copy_dir(&run, &foreign);
+    let extras = [
+        ("imu.csv", "temp_c", "21.5"),
+        ("odometer.csv", "speed_mps", "1.25"),
+        ("agm.csv", "surveyor", "JS"),
+        ("features.csv", "depth_pct,comment", "12,external"),
+    ];
+    for (file, names, values) in extras {
+        rewrite(&foreign, file, |i, line| {
+            reverse_and_extend(i, line, names, values)
+        });
+    }
+    let ours = dir.path().join("ours");
+    run_ok(&run, &ours, "threads", &["--quiet"], LIMIT);
+    for mode in ["threads", "processes"] {
+        let theirs = dir.path().join(format!("theirs_{mode}"));
+        let r = run_ok(&foreign, &theirs, mode, &[], LIMIT);
+        assert_same_results(
+            &ours,
+            &theirs,
+            &format!("reordered and extra columns vs ours ({mode})"),
+        );
+        for (file, names, _) in extras {
+            let said = r
+                .stderr
+                .lines()
+                .filter(|l| l.contains(&format!("{file}:1: column")) && l.contains("ignored"))
+                .collect::<Vec<_>>();
+            assert_eq!(
+                said.len(),
+                1,
+                "{file} ({mode}): one warning naming '{names}'; stderr: {}",
+                r.stderr
+            );
+            assert!(said[0].contains(&names.replace(',', "', '")), "{}", said[0]);
+        }
+    }
+}
+
 /// Adds `offset_s` to every time column of a CSV line (`header` names the columns).
 fn shift_times(line: &str, header: &[String], offset_s: f64) -> String {
     let fields: Vec<String> = line

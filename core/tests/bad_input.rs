@@ -187,12 +187,10 @@ fn a_short_row_names_its_first_missing_field() {
 // ---- headers ----
 
 #[test]
-fn imu_header_must_be_one_of_the_two_forms() {
+fn imu_header_must_name_one_of_the_two_forms() {
     let expected = "expected 't,gx,gy,gz,ax,ay,az' or 't,dthx,dthy,dthz,dvx,dvy,dvz'";
     for header in [
         "t,gx,gy,gz,ax,ay",
-        "t,gx,gy,gz,ax,ay,az,temp",
-        "t,gy,gx,gz,ax,ay,az",
         "time,gx,gy,gz,ax,ay,az",
         "t,dthx,dthy,dthz,dvx,dvy,dz",
         "t,dthx,dthy,dthz,ax,ay,az",
@@ -200,6 +198,15 @@ fn imu_header_must_be_one_of_the_two_forms() {
         let (p, e) = imu_error(&format!("{header}\n0,{REST}\n"));
         assert_eq!(e, format!("{}:1: header is '{header}', {expected}", p.display()));
     }
+    let both = "t,gx,gy,gz,ax,ay,az,dthx,dthy,dthz,dvx,dvy,dvz";
+    let (p, e) = imu_error(&format!("{both}\n"));
+    assert_eq!(
+        e,
+        format!("{}:1: header is '{both}', {expected}, not both", p.display())
+    );
+    let twice = "t,gx,gy,gz,ax,ay,az,gx";
+    let (p, e) = imu_error(&format!("{twice}\n"));
+    assert_eq!(e, format!("{}:1: header is '{twice}', {expected}", p.display()));
     let dir = tempfile::tempdir().unwrap();
     let rates = ImuReader::open(&write(dir.path(), "a.csv", format!("{RATES}0,{REST}\n"))).unwrap();
     assert_eq!(rates.form(), ImuForm::Rates);
@@ -207,9 +214,31 @@ fn imu_header_must_be_one_of_the_two_forms() {
     assert_eq!(incr.form(), ImuForm::Increments);
 }
 
+/// The records of an IMU file read from `text`.
+fn imu_records(text: &str) -> Vec<ImuRecord> {
+    let dir = tempfile::tempdir().unwrap();
+    ImuReader::open(&write(dir.path(), "imu.csv", text))
+        .unwrap()
+        .collect::<Result<Vec<_>, _>>()
+        .unwrap()
+}
+
+#[test]
+fn imu_columns_are_read_by_name_in_any_order_and_others_ignored() {
+    let canonical = imu_records("t,gx,gy,gz,ax,ay,az\n0,0.1,0.2,0.3,1,2,-9.8\n0.01,0.4,0.5,0.6,3,4,-9.7\n");
+    let recorder = imu_records(
+        "temp_c,az,ay,ax,t,gz,gy,gx,status\n21.5,-9.8,2,1,0,0.3,0.2,0.1,ok\n21.6,-9.7,4,3,0.01,0.6,0.5,0.4,ok\n",
+    );
+    assert_eq!(recorder, canonical);
+    assert_eq!(canonical.len(), 2);
+    // An error still names the file's column.
+    let (p, e) = imu_error("az,t,gx,gy,gz,ax,ay\n-9.8,0,0,0,0,0,x\n");
+    assert_eq!(e, format!("{}:2: field 'ay': not a number: 'x'", p.display()));
+}
+
 #[test]
 fn odometer_header_is_t_then_d1_to_dn() {
-    for header in ["t", "t,d2", "t,d1,d3", "time,d1", "t,d1,d1", "d1,t"] {
+    for header in ["t", "t,d2", "t,d1,d3", "time,d1", "t,d1,d1", "t,d0,d1"] {
         let (p, e) = odometer_error(&format!("{header}\n0,0\n"));
         assert_eq!(
             e,
@@ -228,26 +257,66 @@ fn odometer_header_is_t_then_d1_to_dn() {
     let dir = tempfile::tempdir().unwrap();
     let r = OdometerReader::open(&write(dir.path(), "o.csv", "t,d1,d2\n0,0,0\n")).unwrap();
     assert_eq!(r.wheels(), 2);
+    // By name: wheels in any order, among a recorder's own columns.
+    let read = |name: &str, text: &str| -> Vec<OdometerRecord> {
+        let r = OdometerReader::open(&write(dir.path(), name, text)).unwrap();
+        assert_eq!(r.wheels(), 2);
+        r.collect::<Result<Vec<_>, _>>().unwrap()
+    };
+    let canonical = read("c.csv", "t,d1,d2\n0,0,0\n0.1,0.25,0.5\n");
+    let recorder = read("r.csv", "d2,speed,t,d1\n0,0,0,0\n0.5,2.5,0.1,0.25\n");
+    assert_eq!(recorder, canonical);
 }
 
 #[test]
-fn small_file_header_must_match_in_order() {
+fn small_files_are_read_by_column_name() {
     let (p, e) = read_error::<AgmRecord>("agm.csv", "t,id,lat,lon\n12,A1,45,-75\n");
     assert_eq!(
         e,
         format!(
-            "{}:1: header is 't,id,lat,lon', expected 't,id,lat,lon,h'",
+            "{}:1: header is 't,id,lat,lon', expected 't,id,lat,lon,h': no column 'h'",
             p.display()
         )
     );
-    let (p, e) = read_error::<AgmRecord>("agm.csv", "id,t,lat,lon,h\n");
+    let (p, e) = read_error::<AgmRecord>("agm.csv", "t,id,lat,lon,h,t\n");
     assert_eq!(
         e,
         format!(
-            "{}:1: header is 'id,t,lat,lon,h', expected 't,id,lat,lon,h'",
+            "{}:1: header is 't,id,lat,lon,h,t', expected 't,id,lat,lon,h': column 't' appears twice",
             p.display()
         )
     );
+    let dir = tempfile::tempdir().unwrap();
+    let canonical: Vec<AgmRecord> =
+        read_all(&write(dir.path(), "a.csv", "t,id,lat,lon,h\n12,A1,45,-75,80\n")).unwrap();
+    let sheet: Vec<AgmRecord> = read_all(&write(
+        dir.path(),
+        "b.csv",
+        "id,lat,lon,h,t,surveyor,notes\nA1,45,-75,80,12,JS,north bank\n",
+    ))
+    .unwrap();
+    assert_eq!(sheet, canonical);
+    // A vendor's finding list: the contract's columns among its own, clock or not.
+    let findings: Vec<FeatureRecord> = read_all(&write(
+        dir.path(),
+        "f.csv",
+        "id,kind,depth_pct,length_mm,distance,clock,comment\nF1,metal loss,23,40,12.5,4:30,external\n",
+    ))
+    .unwrap();
+    let no_clock: Vec<FeatureRecord> = read_all(&write(
+        dir.path(),
+        "g.csv",
+        "kind,id,distance,depth_pct\nweld,F2,14,0\n",
+    ))
+    .unwrap();
+    let want = |distance: f64, id: &str, kind: &str, clock: &str| FeatureRecord {
+        distance,
+        id: id.into(),
+        kind: kind.into(),
+        clock: clock.into(),
+    };
+    assert_eq!(findings, vec![want(12.5, "F1", "metal loss", "4:30")]);
+    assert_eq!(no_clock, vec![want(14.0, "F2", "weld", "")]);
 }
 
 // ---- time order ----
@@ -741,7 +810,7 @@ fn features_with_and_without_the_clock_column() {
     assert_eq!(
         e,
         format!(
-            "{}:1: header is 'distance,id', expected 'distance,id,kind,clock'",
+            "{}:1: header is 'distance,id', expected 'distance,id,kind,clock': no column 'kind'",
             p.display()
         )
     );

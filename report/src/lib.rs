@@ -66,8 +66,8 @@ struct TrackData {
 }
 
 fn track_rows(path: &Path) -> Result<CsvRowReader, InputError> {
-    let rows = CsvRowReader::open(path)?;
-    rows.expect_header(TrajectoryRow::HEADER, 0)?;
+    let mut rows = CsvRowReader::open(path)?;
+    rows.map_columns(TrajectoryRow::HEADER, 0)?;
     Ok(rows)
 }
 
@@ -216,7 +216,7 @@ struct TruthCursor {
 impl TruthCursor {
     fn open(path: &Path) -> Result<Self, InputError> {
         let mut rows = CsvRowReader::open(path)?;
-        rows.expect_header(TruthRow::HEADER, TruthRow::OPTIONAL_TRAILING)?;
+        rows.map_columns(TruthRow::HEADER, TruthRow::OPTIONAL_TRAILING)?;
         let first = match rows.next_row() {
             Some(r) => TruthRow::parse(&r?)?,
             None => return Err(InputError::file(path, "no data rows")),
@@ -332,7 +332,7 @@ fn escape(s: &str) -> String {
 
 fn latency_table(path: &Path) -> Result<String, InputError> {
     let mut rows = CsvRowReader::open(path)?;
-    rows.expect_header(&LATENCY_HEADER, 0)?;
+    rows.map_columns(&LATENCY_HEADER, 0)?;
     let mut html = String::from("<table><thead><tr>");
     for h in LATENCY_HEADER {
         let _ = write!(html, "<th>{}</th>", escape(h));

@@ -18,8 +18,8 @@ pub(crate) struct Records<T> {
 
 impl<T: CsvRecord> Records<T> {
     pub(crate) fn open(path: &Path) -> Result<Self, InputError> {
-        let rows = CsvRowReader::open(path)?;
-        rows.expect_header(T::HEADER, T::OPTIONAL_TRAILING)?;
+        let mut rows = CsvRowReader::open(path)?;
+        rows.map_columns(T::HEADER, T::OPTIONAL_TRAILING)?;
         Ok(Self {
             rows,
             last_key: None,

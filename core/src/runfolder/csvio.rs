@@ -2,6 +2,11 @@
 //! line, `.` decimal point, no quoting. Read line by line with exact line numbers so every
 //! error names file, line and field; written with shortest round-trip floats.
 //!
+//! Columns are found by name: a file may order them as it likes and carry columns the
+//! contract does not name (a vendor's finding list with its depth and comments, a
+//! recorder's temperature), which are ignored with one warning naming them. A contract
+//! column missing or named twice is an error naming the file's header line.
+//!
 //! Reading is allocation-free per row: a line is used in place in the read buffer (copied
 //! only when it straddles two buffer fills), its field boundaries go to a reused vector,
 //! and floats are parsed straight from the field bytes. A sensor line that is all floats
@@ -11,6 +16,7 @@ use crate::InputError;
 use std::fs::File;
 use std::io::{BufRead, BufReader, BufWriter, ErrorKind, Write};
 use std::path::{Path, PathBuf};
+use std::sync::atomic::AtomicBool;
 
 /// Read buffer size: a sensor row is ~150 bytes, so few lines straddle two fills.
 const READ_BUFFER_BYTES: usize = 1 << 16;
@@ -33,6 +39,11 @@ pub struct CsvRowReader {
     path: PathBuf,
     reader: BufReader<File>,
     header: Vec<String>,
+    /// For each column the reader asks for (the contract's order), its index in the
+    /// file's header, or [`ABSENT`] for an optional column the file does not have.
+    columns: Vec<usize>,
+    /// `columns` is 0, 1, …, header.len() − 1: rows can be parsed in one pass.
+    in_file_order: bool,
     /// A line that straddled two buffer fills.
     carry: Vec<u8>,
     line_at: LineAt,
@@ -57,12 +68,80 @@ impl std::fmt::Debug for CsvRowReader {
     }
 }
 
-/// One data row: its fields (trimmed) and its 1-based line number.
+/// [`CsvRowReader::map_columns`]: an optional column the file does not have.
+const ABSENT: usize = usize::MAX;
+
+/// Where each asked-for column is in a file's header, and the file's other columns.
+#[derive(Debug)]
+struct ColumnMap {
+    columns: Vec<usize>,
+    ignored: Vec<String>,
+}
+
+/// Finds each of `expected` in `header` by name; the last `optional` may be absent.
+/// `Err` says what is wrong: a required column missing, or one named twice.
+fn map_by_name(header: &[String], expected: &[&str], optional: usize) -> Result<ColumnMap, String> {
+    let required = expected.len().saturating_sub(optional);
+    let mut columns = Vec::with_capacity(expected.len());
+    for (k, name) in expected.iter().enumerate() {
+        let mut at = header
+            .iter()
+            .enumerate()
+            .filter(|(_, h)| h.as_str() == *name)
+            .map(|(i, _)| i);
+        match (at.next(), at.next()) {
+            (Some(_), Some(_)) => return Err(format!("column '{name}' appears twice")),
+            (Some(i), None) => columns.push(i),
+            (None, _) if k >= required => columns.push(ABSENT),
+            (None, _) => return Err(format!("no column '{name}'")),
+        }
+    }
+    let ignored = header
+        .iter()
+        .filter(|h| !expected.contains(&h.as_str()))
+        .cloned()
+        .collect();
+    Ok(ColumnMap { columns, ignored })
+}
+
+static IGNORED_COLUMN_WARNINGS: AtomicBool = AtomicBool::new(true);
+
+/// For a stage process of `pignav run`: the run read every input header before starting
+/// it and has said which columns it ignores ([`super::RunFolder::check_headers`]).
+pub fn mute_ignored_column_warnings() {
+    IGNORED_COLUMN_WARNINGS.store(false, std::sync::atomic::Ordering::Relaxed);
+}
+
+/// Reads the header of a file of `T` records, as [`read_all`] would (errors and warnings
+/// alike), without its rows.
+pub fn check_header<T: CsvRecord>(path: &Path) -> Result<(), InputError> {
+    CsvRowReader::open(path)?.map_columns(T::HEADER, T::OPTIONAL_TRAILING)
+}
+
+/// True the first time it is asked of `path` in this process: a file is opened by
+/// several readers (the launcher's scan, the ingest, the writer), and its ignored columns
+/// are news once.
+fn first_warning_of(path: &Path) -> bool {
+    if !IGNORED_COLUMN_WARNINGS.load(std::sync::atomic::Ordering::Relaxed) {
+        return false;
+    }
+    static WARNED: std::sync::Mutex<Vec<PathBuf>> = std::sync::Mutex::new(Vec::new());
+    let mut warned = WARNED.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+    if warned.iter().any(|p| p == path) {
+        return false;
+    }
+    warned.push(path.to_path_buf());
+    true
+}
+
+/// One data row: its fields (trimmed) and its 1-based line number. Columns are addressed
+/// by their place in the header the reader asked for ([`CsvRowReader::map_columns`]).
 #[derive(Debug)]
 pub struct Row<'a> {
     pub path: &'a Path,
     pub line: u64,
     header: &'a [String],
+    columns: &'a [usize],
     /// The line, valid UTF-8 (checked when read).
     text: &'a [u8],
     spans: &'a [(usize, usize)],
@@ -144,6 +223,8 @@ impl CsvRowReader {
             path: path.to_path_buf(),
             reader: BufReader::with_capacity(READ_BUFFER_BYTES, file),
             header: Vec::new(),
+            columns: Vec::new(),
+            in_file_order: true,
             carry: Vec::new(),
             line_at: LineAt::Carry,
             spans: Vec::new(),
@@ -164,6 +245,7 @@ impl CsvRowReader {
             .split(',')
             .map(|s| s.trim().to_owned())
             .collect();
+        r.columns = (0..r.header.len()).collect();
         Ok(r)
     }
 
@@ -185,26 +267,40 @@ impl CsvRowReader {
         InputError::new(&self.path, Some(self.header_line), None, message)
     }
 
-    /// Requires the header to be exactly `expected`, of which the last `optional` columns
-    /// may be absent (order matters: other tools write positionally).
-    pub fn expect_header(&self, expected: &[&str], optional: usize) -> Result<(), InputError> {
-        let n = self.header.len();
-        let fits = n <= expected.len()
-            && n + optional >= expected.len()
-            && self
-                .header
-                .iter()
-                .map(String::as_str)
-                .eq(expected[..n].iter().copied());
-        if fits {
-            Ok(())
-        } else {
-            Err(self.header_error(format!(
-                "header is '{}', expected '{}'",
+    /// Reads the columns `expected` (of which the last `optional` may be absent) by name,
+    /// wherever the file has them: row column `k` is then `expected[k]`. Columns the file
+    /// has beyond them are ignored with one warning naming them. A required column
+    /// missing, or one named twice, is an error naming the header line.
+    pub fn map_columns(&mut self, expected: &[&str], optional: usize) -> Result<(), InputError> {
+        let map = map_by_name(&self.header, expected, optional).map_err(|why| {
+            self.header_error(format!(
+                "header is '{}', expected '{}': {why}",
                 self.header.join(","),
                 expected.join(",")
-            )))
+            ))
+        })?;
+        self.use_columns(map, expected);
+        Ok(())
+    }
+
+    /// Whether the header has every one of `expected` (each once).
+    pub fn has_columns(&self, expected: &[&str]) -> bool {
+        map_by_name(&self.header, expected, 0).is_ok()
+    }
+
+    fn use_columns(&mut self, map: ColumnMap, expected: &[&str]) {
+        if !map.ignored.is_empty() && first_warning_of(&self.path) {
+            tracing::warn!(
+                "{}:{}: column{} '{}' not in the header '{}' of FORMATS.md: ignored",
+                self.path.display(),
+                self.header_line,
+                if map.ignored.len() == 1 { "" } else { "s" },
+                map.ignored.join("', '"),
+                expected.join(",")
+            );
         }
+        self.in_file_order = map.columns.iter().copied().eq(0..self.header.len());
+        self.columns = map.columns;
     }
 
     /// The current line's bytes, newline included.
@@ -365,25 +461,32 @@ impl CsvRowReader {
             path: &self.path,
             line: self.line_no,
             header: &self.header,
+            columns: &self.columns,
             text: self.line_bytes(),
             spans: &self.spans,
         })
     }
 
     /// Fills `out` with the current data line's fields, parsed in one pass, when the
-    /// header has `out.len()` columns and every field is a finite float without white
-    /// space around it (as every writer of the contract prints them): the values
-    /// [`Self::row`] and [`Row::f64`] give, bit for bit, without splitting the line.
+    /// header is `out.len()` columns in the order asked for and every field is a finite
+    /// float without white space around it (as every writer of the contract prints them):
+    /// the values [`Self::row`] and [`Row::f64`] give, bit for bit, without splitting the
+    /// line.
     /// False otherwise (`out` then holds nothing of use); the caller reads the line with
     /// [`Self::row`], which names the field of any error.
     pub fn float_fields(&self, out: &mut [f64]) -> bool {
         let line = self.line_bytes();
-        self.header.len() == out.len() && float_row(&line[..line_body_len(line)], out)
+        self.in_file_order && self.header.len() == out.len() && float_row(&line[..line_body_len(line)], out)
     }
 
     /// An error about column `col` of the current line, as [`Row::error`].
     pub fn field_error(&self, col: usize, message: impl Into<String>) -> InputError {
-        InputError::new(&self.path, Some(self.line_no), Some(&self.header[col]), message)
+        InputError::new(
+            &self.path,
+            Some(self.line_no),
+            column_name(&self.header, &self.columns, col),
+            message,
+        )
     }
 }
 
@@ -409,11 +512,23 @@ fn split_fields(line: &[u8], spans: &mut Vec<(usize, usize)>) {
     spans.push(trim_span(line, start, body_len));
 }
 
+/// The file's name of asked-for column `col`.
+fn column_name<'h>(header: &'h [String], columns: &[usize], col: usize) -> Option<&'h str> {
+    columns.get(col).and_then(|&c| header.get(c)).map(String::as_str)
+}
+
 impl<'a> Row<'a> {
-    /// The trimmed bytes of column `col`.
+    /// The trimmed bytes of column `col` (empty for an absent optional column).
     fn field_bytes(&self, col: usize) -> &'a [u8] {
-        let (a, z) = self.spans[col];
-        &self.text[a..z]
+        match self.columns.get(col).and_then(|&c| self.spans.get(c)) {
+            Some(&(a, z)) => &self.text[a..z],
+            None => &[],
+        }
+    }
+
+    /// Whether the file has column `col` (an optional column may be absent).
+    pub fn has(&self, col: usize) -> bool {
+        self.columns.get(col).is_some_and(|&c| c != ABSENT)
     }
 
     /// The trimmed text of column `col` (a UTF-8 line cut at ASCII commas and at the ends
@@ -423,7 +538,12 @@ impl<'a> Row<'a> {
     }
 
     pub fn error(&self, col: usize, message: impl Into<String>) -> InputError {
-        InputError::new(self.path, Some(self.line), Some(&self.header[col]), message)
+        InputError::new(
+            self.path,
+            Some(self.line),
+            column_name(self.header, self.columns, col),
+            message,
+        )
     }
 
     /// A finite float in column `col`.
@@ -465,7 +585,7 @@ impl<'a> Row<'a> {
 
 /// A record type of one CSV file of the contract.
 pub trait CsvRecord: Sized {
-    /// The exact header.
+    /// The contract's header: the columns read (by name) and written (in this order).
     const HEADER: &'static [&'static str];
     /// Parses one row; the header was already checked.
     fn parse(row: &Row<'_>) -> Result<Self, InputError>;
@@ -499,7 +619,7 @@ fn read_all_checked<T: CsvRecord>(path: &Path, check_order: bool) -> Result<Vec<
     if T::LEGACY_TEXT {
         r = r.decode_legacy_text();
     }
-    r.expect_header(T::HEADER, T::OPTIONAL_TRAILING)?;
+    r.map_columns(T::HEADER, T::OPTIONAL_TRAILING)?;
     let mut out = Vec::new();
     let mut last: Option<f64> = None;
     while let Some(row) = r.next_row() {

@@ -13,7 +13,10 @@ mod sensors;
 pub use config::{
     AgmSpec, EndConfig, ImuSpec, OdometerSpec, PipeSpec, RunConfig, StartConfig, FORMATS_EXAMPLE,
 };
-pub use csvio::{partial_path, read_all, write_csv, CsvRecord, CsvRowReader, CsvWriter, Row};
+pub use csvio::{
+    check_header, mute_ignored_column_warnings, partial_path, read_all, write_csv, CsvRecord, CsvRowReader,
+    CsvWriter, Row,
+};
 pub use launcher::{EarlyLaunch, LAUNCH_MIN_TRAVEL_M};
 pub use records::{
     AgmRecord, FeatureOut, FeatureRecord, FeatureTruth, JunctionRow, JunctionTruth, Landmark, TallyRow,
@@ -129,6 +132,24 @@ impl RunFolder {
             agms.sort_by(|a, b| a.t.total_cmp(&b.t));
         }
         Ok(agms)
+    }
+
+    /// Reads the header of every input file present, as their readers will: a header
+    /// without a column the contract needs is an error before anything runs, and the
+    /// columns each file has beyond the contract's are named once, here. `sensor_files`:
+    /// imu.csv and odometer.csv too (not when the sensors stream in live).
+    pub fn check_headers(&self, sensor_files: bool) -> Result<(), crate::InputError> {
+        if sensor_files {
+            ImuReader::open(&self.path(names::IMU))?;
+            OdometerReader::open(&self.path(names::ODOMETER))?;
+        }
+        if self.has(names::AGM) {
+            csvio::check_header::<AgmRecord>(&self.path(names::AGM))?;
+        }
+        if self.has(names::FEATURES) {
+            csvio::check_header::<FeatureRecord>(&self.path(names::FEATURES))?;
+        }
+        Ok(())
     }
 
     /// Inspection findings; empty when `features.csv` is absent.

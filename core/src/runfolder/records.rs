@@ -101,7 +101,7 @@ impl CsvRecord for FeatureRecord {
             distance: row.f64(0)?,
             id: row.text(1)?,
             kind: row.text(2)?,
-            clock: if row.len() > 3 {
+            clock: if row.has(3) {
                 row.text_or_empty(3)
             } else {
                 String::new()

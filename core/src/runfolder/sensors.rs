@@ -158,22 +158,23 @@ pub struct ImuReader {
 
 impl ImuReader {
     pub fn open(path: &Path) -> Result<Self, InputError> {
-        let rows = CsvRowReader::open(path)?;
-        let form = if rows.header().first().map(String::as_str) == Some("t")
-            && rows.header().get(1).map(String::as_str) == Some("dthx")
-        {
-            ImuForm::Increments
-        } else {
-            ImuForm::Rates
+        let mut rows = CsvRowReader::open(path)?;
+        let rates = rows.has_columns(&ImuForm::RATES_HEADER);
+        let increments = rows.has_columns(&ImuForm::INCREMENTS_HEADER);
+        let form = match (rates, increments) {
+            (true, false) => ImuForm::Rates,
+            (false, true) => ImuForm::Increments,
+            (both, _) => {
+                return Err(rows.header_error(format!(
+                    "header is '{}', expected '{}' or '{}'{}",
+                    rows.header().join(","),
+                    ImuForm::RATES_HEADER.join(","),
+                    ImuForm::INCREMENTS_HEADER.join(","),
+                    if both { ", not both" } else { "" }
+                )))
+            }
         };
-        if rows.expect_header(form.header(), 0).is_err() {
-            return Err(rows.header_error(format!(
-                "header is '{}', expected '{}' or '{}'",
-                rows.header().join(","),
-                ImuForm::RATES_HEADER.join(","),
-                ImuForm::INCREMENTS_HEADER.join(",")
-            )));
-        }
+        rows.map_columns(form.header(), 0)?;
         Ok(Self {
             rows,
             form,
@@ -381,6 +382,23 @@ impl OdometerRecord {
     }
 }
 
+/// `t,d1,…,dN` for a header whose wheel columns (`d` and a number) are d1 to dN, each
+/// once, in any order and among other columns; `None` when they are not.
+fn wheel_header(header: &[String]) -> Option<Vec<String>> {
+    let is_wheel = |h: &&String| {
+        h.strip_prefix('d')
+            .is_some_and(|n| !n.is_empty() && n.bytes().all(|b| b.is_ascii_digit()))
+    };
+    let wheels = header.iter().filter(is_wheel).count();
+    let expected: Vec<String> = std::iter::once("t".to_owned())
+        .chain((1..=wheels).map(|i| format!("d{i}")))
+        .collect();
+    let each_once = expected
+        .iter()
+        .all(|e| header.iter().filter(|h| *h == e).count() == 1);
+    (wheels > 0 && each_once).then_some(expected)
+}
+
 /// Streaming reader of `odometer.csv` (`t,d1[,d2,...]`).
 #[derive(Debug)]
 pub struct OdometerReader {
@@ -397,18 +415,19 @@ pub struct OdometerReader {
 
 impl OdometerReader {
     pub fn open(path: &Path) -> Result<Self, InputError> {
-        let rows = CsvRowReader::open(path)?;
-        let h = rows.header();
-        let wheels = h.len().saturating_sub(1);
-        let expected: Vec<String> = std::iter::once("t".to_owned())
-            .chain((1..=wheels).map(|i| format!("d{i}")))
-            .collect();
-        if wheels == 0 || *h != expected[..] {
-            return Err(rows.header_error(format!("header is '{}', expected 't,d1[,d2,...]'", h.join(","))));
-        }
+        let mut rows = CsvRowReader::open(path)?;
+        let expected = wheel_header(rows.header()).ok_or_else(|| {
+            rows.header_error(format!(
+                "header is '{}', expected 't,d1[,d2,...]'",
+                rows.header().join(",")
+            ))
+        })?;
+        let wheels = expected.len() - 1;
         if wheels > MAX_WHEELS {
             return Err(rows.header_error(format!("{wheels} wheels, at most {MAX_WHEELS} are supported")));
         }
+        let expected: Vec<&str> = expected.iter().map(String::as_str).collect();
+        rows.map_columns(&expected, 0)?;
         Ok(Self {
             rows,
             wheels,

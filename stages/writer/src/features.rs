@@ -76,7 +76,7 @@ impl LogDistanceClock {
 /// The track interpolated linearly at each time (`times` ascending). `None` outside it.
 pub fn interpolate_track(track: &Path, times: &[f64]) -> Result<Vec<Option<TrajectoryRow>>, InputError> {
     let mut rows = CsvRowReader::open(track)?;
-    rows.expect_header(TrajectoryRow::HEADER, 0)?;
+    rows.map_columns(TrajectoryRow::HEADER, 0)?;
     let mut out = vec![None; times.len()];
     let mut next = 0;
     let mut prev: Option<TrajectoryRow> = None;
@@ -197,7 +197,7 @@ struct TrackEnds {
 impl TrackEnds {
     fn read(odometer: &Path, track: &Path) -> Result<Option<Self>, InputError> {
         let mut rows = CsvRowReader::open(track)?;
-        rows.expect_header(TrajectoryRow::HEADER, 0)?;
+        rows.map_columns(TrajectoryRow::HEADER, 0)?;
         let (mut first, mut last) = (None, None);
         while let Some(row) = rows.next_row() {
             let r = TrajectoryRow::parse(&row?)?;

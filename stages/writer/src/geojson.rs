@@ -15,7 +15,7 @@ pub fn write_centreline(
     out: &Path,
 ) -> Result<usize, InputError> {
     let mut rows = CsvRowReader::open(track)?;
-    rows.expect_header(TrajectoryRow::HEADER, 0)?;
+    rows.map_columns(TrajectoryRow::HEADER, 0)?;
     let mut coords: Vec<Value> = Vec::new();
     let mut last_kept: Option<f64> = None;
     let mut last: Option<TrajectoryRow> = None;

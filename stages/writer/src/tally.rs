@@ -289,7 +289,7 @@ pub fn build_tally(
         open: None,
     };
     let mut reader = CsvRowReader::open(track)?;
-    reader.expect_header(TrajectoryRow::HEADER, 0)?;
+    reader.map_columns(TrajectoryRow::HEADER, 0)?;
     let mut next_weld = 0;
     let mut prev: Option<Epoch> = None;
     while let Some(row) = reader.next_row() {
