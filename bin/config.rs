@@ -41,9 +41,11 @@ pub struct EngineConfig {
     pub cpus: Vec<usize>,
     /// How often (ms) a stage of a paced or live run wakes while it waits for input. On
     /// this VM a vCPU left idle for the 0.1 s between epochs takes milliseconds to come
-    /// back when the next message arrives; a 1 ms tick keeps it awake for 0.5–0.9 % of
-    /// one core, and every real-time hop's p99 falls by 11–43 % (BENCHMARKS.md §2,
-    /// session 9). At `--speed max` the stages are busy and the tick is 100 ms.
+    /// back when the next message arrives; the tick keeps it awake (BENCHMARKS.md §2,
+    /// sessions 9 and 19). Until session 19 the wait rounded the tick up to the kernel's
+    /// (each stage woke ~128 times a second); now 1 ms is 1 ms: ~910 wake-ups a second
+    /// per stage, the six stages 15 % of one core instead of 6 %, the end-to-end median
+    /// 3–15 % lower. At `--speed max` the stages are busy and the tick is 100 ms.
     pub paced_idle_tick_ms: f64,
 }
 

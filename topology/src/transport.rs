@@ -199,6 +199,7 @@ pub mod ipc {
     use iceoryx2::port::update_connections::UpdateConnections;
     use iceoryx2::prelude::*;
     use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
+    use iceoryx2_bb_posix::file_descriptor_set::{FileDescriptorSet, FileDescriptorSetWaitError, FileEvent};
     use std::collections::BTreeSet;
     use std::time::Instant;
 
@@ -439,7 +440,14 @@ pub mod ipc {
         ready: Notifier<Ipc>,
         consumer_id: usize,
         announced: bool,
+        /// When the last idle announcement went out ([`IDLE_ANNOUNCE_EVERY`]).
+        last_idle_announce: Option<Instant>,
     }
+
+    /// How often a waiting consumer announces itself again, for a producer that was
+    /// restarted and waits for its consumers: not every idle tick (1 ms in a paced run),
+    /// which would be a system call per input and millisecond.
+    const IDLE_ANNOUNCE_EVERY: Duration = Duration::from_millis(50);
 
     impl<W: Wire + ZeroCopySend> IpcSubscriber<W> {
         pub fn create(
@@ -473,6 +481,7 @@ pub mod ipc {
                 ready,
                 consumer_id,
                 announced: false,
+                last_idle_announce: None,
             })
         }
 
@@ -500,6 +509,21 @@ pub mod ipc {
             n
         }
 
+        /// Blocks until the producer's event fires or `timeout` passes. `select` times
+        /// out on the microsecond clock; the listener's own timed wait sets SO_RCVTIMEO,
+        /// which the kernel rounds up to whole scheduler ticks, so a 1 ms idle tick slept
+        /// about 8 ms (each stage woke ~128 times a second, not 1,000).
+        fn sleep_on_event(&self, timeout: Duration) -> Result<(), TransportError> {
+            let set = FileDescriptorSet::new();
+            let _attached = set.add(&self.listener).map_err(|e| ipc_err(&self.label, e))?;
+            match set.timed_wait(timeout, FileEvent::Read, |_| {}) {
+                Ok(_) => Ok(()),
+                Err(_) if termination_requested() => Err(TransportError::Shutdown),
+                Err(FileDescriptorSetWaitError::Interrupt) => Ok(()),
+                Err(e) => Err(ipc_err(&self.label, e)),
+            }
+        }
+
         fn try_take(&mut self) -> Result<Option<Box<W>>, TransportError> {
             match self.subscriber.receive().map_err(|e| ipc_err(&self.label, e))? {
                 Some(s) => Ok(Some(Box::new(*s))),
@@ -518,7 +542,8 @@ pub mod ipc {
             }
             // Sleep on the producer's event, drain it, then look again: a sample sent
             // after the first look has its notification pending, so no wake-up is lost.
-            match self.listener.timed_wait(|_| {}, timeout) {
+            self.sleep_on_event(timeout)?;
+            match self.listener.try_wait(|_| {}) {
                 Ok(_) => {}
                 Err(_) if termination_requested() => return Err(TransportError::Shutdown),
                 Err(e) => return Err(ipc_err(&self.label, e)),
@@ -532,6 +557,14 @@ pub mod ipc {
             self.try_take()
         }
         fn on_idle(&mut self) {
+            let now = Instant::now();
+            if self
+                .last_idle_announce
+                .is_some_and(|t| now - t < IDLE_ANNOUNCE_EVERY)
+            {
+                return;
+            }
+            self.last_idle_announce = Some(now);
             let _ = self.try_announce();
         }
     }
@@ -718,6 +751,47 @@ mod tests {
         assert_eq!(sub.pending_wake_ups(), 0);
         let got: Vec<u64> = std::iter::from_fn(|| sub.try_recv().unwrap().map(|m| m.header.seq)).collect();
         assert_eq!(got, (0..6).collect::<Vec<_>>());
+    }
+
+    #[test]
+    fn a_sleeping_consumer_wakes_on_its_producers_event_not_its_timeout() {
+        use std::sync::mpsc::channel;
+        use std::time::{Duration, Instant};
+        let node = create_node("wake_test_c").unwrap();
+        let p = params("c", 4);
+        let mut sub = IpcSubscriber::<Watermark>::create(&node, p.clone(), 0, 4).unwrap();
+        let (ready_tx, ready_rx) = channel();
+        let (go_tx, go_rx) = channel::<()>();
+        let producer = std::thread::spawn(move || {
+            let node = create_node("wake_test_c_producer").unwrap();
+            let mut publ = IpcPublisher::<Watermark>::create(&node, p).unwrap();
+            ready_tx.send(()).unwrap();
+            go_rx.recv().unwrap();
+            std::thread::sleep(Duration::from_millis(50));
+            publ.publish(&message(0)).unwrap();
+            publ.wake_consumers().unwrap();
+            go_rx.recv().unwrap();
+        });
+        ready_rx.recv().unwrap();
+        assert!(sub.try_announce().unwrap());
+        // Nothing sent: the wait times out empty.
+        assert!(sub.recv_timeout(Duration::from_millis(20)).unwrap().is_none());
+        go_tx.send(()).unwrap();
+        let t0 = Instant::now();
+        let got = sub.recv_timeout(Duration::from_secs(30)).unwrap();
+        let waited = t0.elapsed();
+        go_tx.send(()).unwrap();
+        producer.join().unwrap();
+        assert_eq!(got.map(|m| m.header.seq), Some(0));
+        assert!(
+            waited < Duration::from_secs(15),
+            "woken by the 30 s timeout, not the event: {waited:?}"
+        );
+        assert_eq!(
+            sub.pending_wake_ups(),
+            0,
+            "the wait drained the notification it woke on"
+        );
     }
 
     #[test]
