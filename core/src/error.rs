@@ -37,12 +37,20 @@ impl fmt::Display for InputError {
             write!(f, ":{line}")?;
         }
         if let Some(field) = &self.field {
-            write!(f, ": field '{field}'")?;
+            // A field may be a column name from the file's own header.
+            write!(f, ": field '{}'", Printable(field))?;
         }
-        // Control characters quoted from the input (a lone CR, a NUL) would break the
-        // one-line error on a terminal: escape them.
-        f.write_str(": ")?;
-        for c in self.message.chars() {
+        write!(f, ": {}", Printable(&self.message))
+    }
+}
+
+/// Text quoted from the input with its control characters (a lone CR, a NUL) escaped:
+/// they would break a one-line error or log line on a terminal.
+pub struct Printable<'a>(pub &'a str);
+
+impl fmt::Display for Printable<'_> {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        for c in self.0.chars() {
             if c.is_control() {
                 write!(f, "{}", c.escape_default())?;
             } else {

@@ -146,3 +146,23 @@ fn every_committed_fuzz_input_gives_a_one_line_error() {
         root.display()
     );
 }
+
+/// The smoke run's finding once columns were read by name: a column the contract does not
+/// name may hold any bytes, and a row short of it names it as the missing field.
+#[test]
+fn bare_cr_in_a_column_of_the_files_own_stays_out_of_the_error() {
+    let tmp = tempfile::tempdir().unwrap();
+    let p = write(
+        tmp.path(),
+        "imu.csv",
+        b"t,gx,gy,gz,ax,ay,az,l\r\rvn\n0,0,0,0,0,0,-9.8\n",
+    );
+    let e = first_err(ImuReader::open(&p));
+    assert_one_line(&e, &p, "2: field 'l\\r\\rvn': missing");
+    let p = write(tmp.path(), "odometer.csv", b"t,d1,x\ry\n0,0\n");
+    let e = first_err(OdometerReader::open(&p));
+    assert_one_line(&e, &p, "2: field 'x\\ry': missing");
+    let p = write(tmp.path(), "agm.csv", b"t,id,lat,lon,h,n\rb\n1,A,45,-75,80\n");
+    let e = read_all::<AgmRecord>(&p).unwrap_err();
+    assert_one_line(&e, &p, "2: field 'n\\rb': missing");
+}

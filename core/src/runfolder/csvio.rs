@@ -295,7 +295,7 @@ impl CsvRowReader {
                 self.path.display(),
                 self.header_line,
                 if map.ignored.len() == 1 { "" } else { "s" },
-                map.ignored.join("', '"),
+                crate::error::Printable(&map.ignored.join("', '")),
                 expected.join(",")
             );
         }
