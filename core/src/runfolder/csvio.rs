@@ -114,8 +114,18 @@ pub fn mute_ignored_column_warnings() {
 
 /// Reads the header of a file of `T` records, as [`read_all`] would (errors and warnings
 /// alike), without its rows.
-pub fn check_header<T: CsvRecord>(path: &Path) -> Result<(), InputError> {
-    CsvRowReader::open(path)?.map_columns(T::HEADER, T::OPTIONAL_TRAILING)
+pub(crate) fn check_header<T: CsvRecord>(path: &Path) -> Result<(), InputError> {
+    open_records::<T>(path).map(drop)
+}
+
+/// Opens a file of `T` records with its columns mapped, ready for its rows.
+fn open_records<T: CsvRecord>(path: &Path) -> Result<CsvRowReader, InputError> {
+    let mut r = CsvRowReader::open(path)?;
+    if T::LEGACY_TEXT {
+        r = r.decode_legacy_text();
+    }
+    r.map_columns(T::HEADER, T::OPTIONAL_TRAILING)?;
+    Ok(r)
 }
 
 /// True the first time it is asked of `path` in this process: a file is opened by
@@ -615,11 +625,7 @@ pub fn read_all_any_order<T: CsvRecord>(path: &Path) -> Result<Vec<T>, InputErro
 }
 
 fn read_all_checked<T: CsvRecord>(path: &Path, check_order: bool) -> Result<Vec<T>, InputError> {
-    let mut r = CsvRowReader::open(path)?;
-    if T::LEGACY_TEXT {
-        r = r.decode_legacy_text();
-    }
-    r.map_columns(T::HEADER, T::OPTIONAL_TRAILING)?;
+    let mut r = open_records::<T>(path)?;
     let mut out = Vec::new();
     let mut last: Option<f64> = None;
     while let Some(row) = r.next_row() {

@@ -14,8 +14,7 @@ pub use config::{
     AgmSpec, EndConfig, ImuSpec, OdometerSpec, PipeSpec, RunConfig, StartConfig, FORMATS_EXAMPLE,
 };
 pub use csvio::{
-    check_header, mute_ignored_column_warnings, partial_path, read_all, write_csv, CsvRecord, CsvRowReader,
-    CsvWriter, Row,
+    mute_ignored_column_warnings, partial_path, read_all, write_csv, CsvRecord, CsvRowReader, CsvWriter, Row,
 };
 pub use launcher::{EarlyLaunch, LAUNCH_MIN_TRAVEL_M};
 pub use records::{
